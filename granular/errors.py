@@ -1,0 +1,44 @@
+"""Exception types of granular.
+
+Every error the package raises on purpose derives from :class:`GranularError`,
+so a caller can catch them all with one ``except`` clause.
+"""
+
+__all__ = ["GranularError", "ValidationError", "CollapseError", "CorruptFileError"]
+
+
+class GranularError(Exception):
+    """Base class of every error raised by granular."""
+
+
+class ValidationError(GranularError, ValueError):
+    """A scene or argument is invalid.
+
+    The message names the field, the offending value and what is allowed.
+    Raised before any compiled code runs.
+    """
+
+    def __init__(self, field, value, allowed, hint=None):
+        self.field = field
+        self.value = value
+        self.allowed = allowed
+        msg = f"{field} = {value!r} is invalid: {allowed}"
+        if hint:
+            msg += f" ({hint})"
+        super().__init__(msg)
+
+
+class CollapseError(GranularError, RuntimeError):
+    """The event rate diverged (inelastic collapse or a particle trapped).
+
+    Carries the simulated time, the particles involved and the remedies.
+    """
+
+    def __init__(self, message, time=None, particles=()):
+        self.time = time
+        self.particles = tuple(particles)
+        super().__init__(message)
+
+
+class CorruptFileError(GranularError, OSError):
+    """A run or checkpoint file is truncated, corrupt or not a granular file."""
