@@ -1,0 +1,1434 @@
+"""Scene description: what is simulated, validated before anything runs.
+
+A :class:`Scene` is a frozen, hashable, fully validated description of one
+system of inelastic hard spheres (Krouskop & Talbot, Sec. II): the species,
+the restitution coefficients of Eqs. (1)-(4), the container (the paper's
+infinitely tall :class:`Cylinder`, or a :class:`Box`), gravity, the vibrating
+base, the anti-collapse stabilisers and the initial state.
+
+Units and conventions
+---------------------
+* SI units everywhere: metres, kilograms, seconds (speeds in m/s, gravity in
+  m/s^2, frequencies in Hz, densities in kg/m^3).
+* The z axis is vertical; gravity normally points along -z.  A cylinder has
+  its axis on x = y = 0 and particles live above its base.
+* Particles are ordered by species: all of species 0 first, then 1, ...
+  (``Scene.species_of``).  The paper's "component 1" is species 0.
+* The base height is measured from z = 0: a drive moves it between -A and +A,
+  so the highest base position ("base top") is A; a :class:`StaticBase` sits
+  at z = 0.
+* Every invalid field raises :class:`granular.errors.ValidationError` whose
+  message names the field by its dotted path from the scene
+  (``species[1].diameter``, ``restitution.pair[0][1]``), the offending value
+  and what is allowed.  Classes built directly report ``Species.diameter``.
+
+Serialisation: ``to_dict``/``from_dict`` and ``to_toml``/``from_toml`` are a
+lossless round trip (each table carries a ``type`` tag); ``digest()`` is the
+sha256 of the canonical JSON of ``to_dict()``, a stable cache key.
+
+Extension objects (``Scene.rule``, ``Scene.boundaries``) are serialised as
+``{"class": "module.QualName", **obj.to_dict()}`` and rebuilt with
+``cls.from_dict(d)``; nothing compiled is imported by this module.
+"""
+
+from __future__ import annotations
+
+import bisect
+import difflib
+import functools
+import hashlib
+import importlib
+import json
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Callable, ClassVar, Iterator, Literal
+
+import attrs
+import numpy as np
+
+from .errors import ValidationError
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+__all__ = [
+    "Species", "Restitution", "Cylinder", "Box", "SawtoothDrive", "SinusoidalDrive",
+    "StaticBase", "Stabilisers", "RandomInitial", "GivenInitial", "Scene", "paper_scene",
+    "RANDOM_PLACEMENT_LIMIT", "LATTICE_PLACEMENT_LIMIT", "DEFAULT_FILL_FRACTION",
+    "AUTO_LATTICE_ABOVE", "FORMAT_VERSION",
+]
+
+FORMAT_VERSION = 1
+#: default packing fraction of the fill region of a cylinder (sets the default fill height)
+DEFAULT_FILL_FRACTION = 0.2
+#: "auto" placement uses the lattice above this fill packing fraction
+AUTO_LATTICE_ABOVE = 0.25
+#: random sequential placement jams around here (RSA limit in 3D is ~0.38)
+RANDOM_PLACEMENT_LIMIT = 0.3
+#: an FCC lattice with spacing > largest diameter cannot exceed pi/(3 sqrt 2) = 0.74
+LATTICE_PLACEMENT_LIMIT = 0.7
+#: relative tolerance on contact distance and container limits of given positions
+_TOL = 1e-10
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def _err(field: str, value: Any, allowed: str, hint: str | None = None) -> ValidationError:
+    """A ValidationError whose field is relative to the class being built."""
+    e = ValidationError(field, value, allowed, hint)
+    e.hint = hint  # type: ignore[attr-defined]
+    e.rel = field  # type: ignore[attr-defined]
+    e.final = False  # type: ignore[attr-defined]
+    return e
+
+
+def _reprefix(e: ValidationError, prefix: str) -> ValidationError:
+    rel = getattr(e, "rel", e.field)
+    field = f"{prefix}.{rel}" if prefix else rel
+    new = ValidationError(field, e.value, e.allowed, getattr(e, "hint", None))
+    new.hint = getattr(e, "hint", None)  # type: ignore[attr-defined]
+    new.rel = rel  # type: ignore[attr-defined]
+    new.final = False  # type: ignore[attr-defined]
+    return new
+
+
+class _prefixed:
+    """Context manager: re-raise ValidationErrors of a class built at ``path``."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, typ, e, tb) -> bool:
+        if isinstance(e, ValidationError) and not getattr(e, "final", False):
+            new = _reprefix(e, self.path)
+            new.rel = new.field  # type: ignore[attr-defined]
+            new.final = True  # type: ignore[attr-defined]
+            raise new from None
+        return False
+
+
+def _report_as(prefix: str | None) -> Callable[[type], type]:
+    """Class decorator: errors of __init__ are reported as ``prefix.field``."""
+
+    def deco(cls: type) -> type:
+        init = cls.__init__
+        name = cls.__name__ if prefix is None else prefix
+
+        @functools.wraps(init)
+        def __init__(self, *args, **kwargs):
+            try:
+                init(self, *args, **kwargs)
+            except ValidationError as e:
+                if getattr(e, "final", False) or getattr(e, "owner", None) is not None:
+                    raise
+                new = _reprefix(e, name)
+                new.owner = cls.__name__  # type: ignore[attr-defined]
+                if prefix == "":
+                    new.final = True  # type: ignore[attr-defined]
+                raise new from None
+
+        cls.__init__ = __init__
+        return cls
+
+    return deco
+
+
+def _suggest(key: str, valid: Sequence[str]) -> str | None:
+    close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
+    return f"did you mean {close[0]!r}?" if close else None
+
+
+# --------------------------------------------------------------------------- converters
+
+
+def _real(field: str, value: Any) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise _err(field, value, "a real number (SI units)")
+    f = float(value)
+    if not math.isfinite(f):
+        raise _err(field, value, "a finite number (not NaN or infinity)")
+    return f
+
+
+def _positive(field: str) -> Callable[[Any], float]:
+    def conv(value: Any) -> float:
+        f = _real(field, value)
+        if f <= 0.0:
+            raise _err(field, value, "a finite number > 0 (SI units)")
+        return f
+    return conv
+
+
+def _nonneg(field: str) -> Callable[[Any], float]:
+    def conv(value: Any) -> float:
+        f = _real(field, value)
+        if f < 0.0:
+            raise _err(field, value, "a finite number >= 0 (SI units)")
+        return f
+    return conv
+
+
+def _optional(conv: Callable[[Any], float]) -> Callable[[Any], float | None]:
+    def opt(value: Any) -> float | None:
+        return None if value is None else conv(value)
+    return opt
+
+
+def _unit(field: str, value: Any) -> float:
+    f = _real(field, value)
+    if not 0.0 <= f <= 1.0:
+        raise _err(field, value, "a restitution coefficient in [0, 1]")
+    return f
+
+
+def _integer(field: str, minimum: int) -> Callable[[Any], int]:
+    def conv(value: Any) -> int:
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+            raise _err(field, value, f"an integer >= {minimum}")
+        i = int(value)
+        if i < minimum:
+            raise _err(field, value, f"an integer >= {minimum}")
+        return i
+    return conv
+
+
+def _is_seq(value: Any) -> bool:
+    return isinstance(value, (Sequence, np.ndarray)) and not isinstance(value, (str, bytes))
+
+
+def _unit_tuple(field: str) -> Callable[[Any], tuple[float, ...]]:
+    def conv(value: Any) -> tuple[float, ...]:
+        if not _is_seq(value) or len(value) == 0:
+            raise _err(field, value, "a non-empty list with one coefficient in [0, 1] per species")
+        return tuple(_unit(f"{field}[{i}]", v) for i, v in enumerate(value))
+    return conv
+
+
+def _pair_matrix(value: Any) -> tuple[tuple[float, ...], ...]:
+    allowed = "a symmetric S x S matrix of coefficients in [0, 1] (one row and column per species)"
+    if not _is_seq(value) or len(value) == 0 or not all(_is_seq(row) for row in value):
+        raise _err("pair", value, allowed)
+    s = len(value)
+    for i, row in enumerate(value):
+        if len(row) != s:
+            raise _err(f"pair[{i}]", row, f"a row of {s} coefficients ({allowed})")
+    return tuple(tuple(_unit(f"pair[{i}][{j}]", v) for j, v in enumerate(row))
+                 for i, row in enumerate(value))
+
+
+def _vector3(field: str) -> Callable[[Any], tuple[float, float, float]]:
+    def conv(value: Any) -> tuple[float, float, float]:
+        if not _is_seq(value) or len(value) != 3:
+            raise _err(field, value, "a vector of 3 finite numbers (x, y, z)")
+        return tuple(_real(f"{field}[{i}]", v) for i, v in enumerate(value))  # type: ignore[return-value]
+    return conv
+
+
+def _lengths3(value: Any) -> tuple[float, float, float]:
+    if not _is_seq(value) or len(value) != 3:
+        raise _err("lengths", value, "3 box lengths (Lx, Ly, Lz) > 0 in metres")
+    return tuple(_positive(f"lengths[{i}]")(v) for i, v in enumerate(value))  # type: ignore[return-value]
+
+
+def _bools3(value: Any) -> tuple[bool, bool, bool]:
+    if not _is_seq(value) or len(value) != 3:
+        raise _err("periodic", value, "3 booleans (x, y, z periodic?)")
+    out = []
+    for i, v in enumerate(value):
+        if not isinstance(v, (bool, np.bool_)):
+            raise _err(f"periodic[{i}]", v, "true or false")
+        out.append(bool(v))
+    return tuple(out)  # type: ignore[return-value]
+
+
+def _phase(value: Any) -> float:
+    f = _real("phase", value)
+    if not 0.0 <= f < 1.0:
+        raise _err("phase", value, "a fraction of a period in [0, 1)")
+    return f
+
+
+def _name(value: Any) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise _err("name", value, "a non-empty string")
+    return value
+
+
+def _stabiliser(field: str) -> Callable[[Any], float | None]:
+    def conv(value: Any) -> float | None:
+        if value is None or value is False:
+            return None
+        f = _real(field, value)
+        if f <= 0.0:
+            raise _err(field, value, "a speed > 0 in m/s, or None/false (off)")
+        return f
+    return conv
+
+
+def _placement(value: Any) -> str:
+    valid = ("auto", "random", "lattice")
+    if value not in valid:
+        hint = _suggest(value, valid) if isinstance(value, str) else None
+        raise _err("placement", value, "one of 'auto', 'random', 'lattice'", hint)
+    return value
+
+
+def _array_n3(field: str) -> Callable[[Any], np.ndarray]:
+    def conv(value: Any) -> np.ndarray:
+        try:
+            a = np.array(value, dtype=np.float64, copy=True)
+        except (TypeError, ValueError):
+            raise _err(field, _short(value), "an (N, 3) array of finite numbers") from None
+        if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1:
+            raise _err(field, f"array of shape {a.shape}", "an (N, 3) array with N >= 1")
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise _err(f"{field}[{i}]", tuple(a[i].tolist()), "finite numbers (not NaN or infinity)")
+        a.setflags(write=False)
+        return a
+    return conv
+
+
+def _short(value: Any) -> Any:
+    s = repr(value)
+    return s if len(s) <= 80 else s[:77] + "..."
+
+
+# --------------------------------------------------------------------------- serialisation helpers
+
+
+def _plain(value: Any, where: str) -> Any:
+    """Convert to TOML/JSON-representable builtins, or raise naming ``where``."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        f = float(value)
+        if not math.isfinite(f):
+            raise _err(where, value, "a finite number (TOML and the digest need finite floats)")
+        return f
+    if isinstance(value, str):
+        return value
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist(), where)
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise _err(where, value, "a table with string keys")
+            out[k] = _plain(v, f"{where}.{k}")
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    raise _err(where, _short(value), "a value TOML can store (number, bool, string, list, table; not None)")
+
+
+def _check_keys(d: Any, path: str, valid: Sequence[str], cls_name: str) -> None:
+    if not isinstance(d, Mapping):
+        raise ValidationError(path or "scene", _short(d), f"a table (dict) describing a {cls_name}")
+    for key in d:
+        if key not in valid:
+            field = f"{path}.{key}" if path else str(key)
+            e = ValidationError(field, _short(d[key]),
+                                f"unknown key in {cls_name}; valid keys: {', '.join(sorted(valid))}",
+                                _suggest(str(key), valid))
+            raise e
+
+
+def _import_path(path: str, where: str) -> Any:
+    if not isinstance(path, str) or "." not in path:
+        raise ValidationError(where, path, "a 'module.QualName' string")
+    parts = path.split(".")
+    for cut in range(len(parts) - 1, 0, -1):
+        try:
+            obj: Any = importlib.import_module(".".join(parts[:cut]))
+        except ImportError:
+            continue
+        try:
+            for attr in parts[cut:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            continue
+        return obj
+    raise ValidationError(where, path, "an importable 'module.QualName' class")
+
+
+def _ext_to_dict(obj: Any, where: str) -> dict:
+    cls = type(obj)
+    qual = f"{cls.__module__}.{cls.__qualname__}"
+    to_dict = getattr(obj, "to_dict", None)
+    if not callable(to_dict) or not callable(getattr(cls, "from_dict", None)):
+        raise ValidationError(where, _short(obj), "an object with a to_dict() method and a from_dict() "
+                              "classmethod, to be serialisable", f"{qual} has none")
+    if "<locals>" in cls.__qualname__ or cls.__module__ == "__main__":
+        raise ValidationError(where, _short(obj), "an instance of a class importable by path",
+                              f"{qual} cannot be imported again; define it in a module")
+    d = to_dict()
+    if not isinstance(d, Mapping):
+        raise ValidationError(where, _short(obj), "to_dict() must return a dict")
+    out = {"class": qual}
+    try:
+        out.update(_plain(dict(d), where))
+    except ValidationError as e:
+        raise ValidationError(where, _short(obj), f"serialisable: {e}") from None
+    return out
+
+
+def _ext_from_dict(d: Any, where: str) -> Any:
+    if not isinstance(d, Mapping) or "class" not in d:
+        raise ValidationError(where, _short(d), "a table with a 'class' key ('module.QualName')")
+    cls = _import_path(d["class"], f"{where}.class")
+    from_dict = getattr(cls, "from_dict", None)
+    if not callable(from_dict):
+        raise ValidationError(f"{where}.class", d["class"], "a class with a from_dict() classmethod")
+    rest = {k: v for k, v in d.items() if k != "class"}
+    return from_dict(rest)
+
+
+class _Serial:
+    """to_dict/from_dict for the simple frozen classes (type-tagged)."""
+
+    _optional_none: ClassVar[tuple[str, ...]] = ()  # fields omitted from the dict when None
+
+    def to_dict(self) -> dict:
+        out: dict[str, Any] = {"type": type(self).__name__}
+        for a in attrs.fields(type(self)):
+            v = getattr(self, a.name)
+            if v is None and a.alias in self._optional_none:
+                continue
+            out[a.alias] = self._encode(a.alias, v)
+        return out
+
+    def _encode(self, key: str, v: Any) -> Any:
+        if v is None:
+            return False
+        return _plain(v, key)
+
+    @classmethod
+    def _keys(cls) -> list[str]:
+        return [a.alias for a in attrs.fields(cls)]
+
+    @classmethod
+    def from_dict(cls, d: Mapping, path: str | None = None):
+        """Rebuild from :meth:`to_dict` output (``type`` tag optional)."""
+        path = cls.__name__ if path is None else path
+        _check_keys(d, path, ["type", *cls._keys()], cls.__name__)
+        typ = d.get("type", cls.__name__)
+        if typ != cls.__name__:
+            raise ValidationError(f"{path}.type", typ, f"{cls.__name__!r}")
+        kwargs = {k: v for k, v in d.items() if k != "type"}
+        with _prefixed(path):
+            return cls(**kwargs)
+
+
+# --------------------------------------------------------------------------- leaf classes
+
+
+@_report_as(None)
+@attrs.frozen(repr=False)
+class Species(_Serial):
+    """One component: ``count`` spheres of diameter ``diameter`` (m).
+
+    Give exactly one of ``mass`` (kg) or ``density`` (kg/m^3); ``.mass`` is the
+    particle mass either way (density * pi d^3 / 6, the v_alpha of Eq. 5).
+    """
+
+    name: str = attrs.field(converter=_name)
+    diameter: float = attrs.field(converter=_positive("diameter"))
+    count: int = attrs.field(converter=_integer("count", 0))
+    _mass: float | None = attrs.field(default=None, alias="mass", converter=_optional(_positive("mass")))
+    density: float | None = attrs.field(default=None, converter=_optional(_positive("density")))
+
+    _optional_none = ("mass", "density")
+
+    def __attrs_post_init__(self) -> None:
+        if (self._mass is None) == (self.density is None):
+            both = self._mass is not None
+            raise _err("mass" if both else "mass/density",
+                       {"mass": self._mass, "density": self.density},
+                       "exactly one of mass (kg) or density (kg/m^3)",
+                       "both were given" if both else "neither was given")
+
+    @property
+    def mass(self) -> float:
+        """Particle mass in kg."""
+        if self._mass is not None:
+            return self._mass
+        return self.density * self.volume  # type: ignore[operator]
+
+    @property
+    def given_mass(self) -> float | None:
+        """The mass as given (None if the species was given by density)."""
+        return self._mass
+
+    @property
+    def radius(self) -> float:
+        return 0.5 * self.diameter
+
+    @property
+    def volume(self) -> float:
+        """Particle volume pi d^3 / 6 (m^3)."""
+        return math.pi * self.diameter ** 3 / 6.0
+
+    def __repr__(self) -> str:
+        by = f"mass={self._mass!r}" if self._mass is not None else f"density={self.density!r}"
+        return f"Species(name={self.name!r}, diameter={self.diameter!r}, count={self.count!r}, {by})"
+
+
+@_report_as(None)
+@attrs.frozen
+class Restitution(_Serial):
+    """Restitution coefficients of Eqs. (1), (3), (4).
+
+    ``pair``: symmetric S x S matrix (c11, c12; c12, c22); ``wall``: c_{alpha,w}
+    per species; ``base``: c_{alpha,b} per species.
+    """
+
+    pair: tuple[tuple[float, ...], ...] = attrs.field(converter=_pair_matrix)
+    wall: tuple[float, ...] = attrs.field(converter=_unit_tuple("wall"))
+    base: tuple[float, ...] = attrs.field(converter=_unit_tuple("base"))
+
+    def __attrs_post_init__(self) -> None:
+        s = len(self.pair)
+        for i in range(s):
+            for j in range(i + 1, s):
+                if abs(self.pair[i][j] - self.pair[j][i]) > 1e-12:
+                    raise _err(f"pair[{i}][{j}]", self.pair[i][j],
+                               f"equal to pair[{j}][{i}] = {self.pair[j][i]!r} (the matrix must be symmetric)")
+        for name in ("wall", "base"):
+            v = getattr(self, name)
+            if len(v) != s:
+                raise _err(name, v, f"one coefficient per species ({s}, the size of pair)")
+
+    @property
+    def n_species(self) -> int:
+        return len(self.pair)
+
+    @classmethod
+    def uniform(cls, n_species: int, pair: float = 0.91, wall: float = 0.68,
+                base: float = 0.88) -> "Restitution":
+        """Same coefficients for every species (the paper's c, c_w, c_b)."""
+        n = _integer("n_species", 1)(n_species)
+        return cls(pair=[[pair] * n for _ in range(n)], wall=[wall] * n, base=[base] * n)
+
+    def to_dict(self) -> dict:
+        return {"type": "Restitution", "pair": [list(r) for r in self.pair],
+                "wall": list(self.wall), "base": list(self.base)}
+
+
+@_report_as(None)
+@attrs.frozen
+class Cylinder(_Serial):
+    """Infinitely tall vertical cylinder of radius ``radius`` (m), axis x = y = 0 (Fig. 1)."""
+
+    radius: float = attrs.field(converter=_positive("radius"))
+
+
+@_report_as(None)
+@attrs.frozen
+class Box(_Serial):
+    """Rectangular box, domain [0, L) per axis.
+
+    A non-periodic face is a flat hard wall (kind "wall"); the z = 0 face is
+    the base when ``Scene.base`` is set (then z must not be periodic).
+    """
+
+    lengths: tuple[float, float, float] = attrs.field(converter=_lengths3)
+    periodic: tuple[bool, bool, bool] = attrs.field(default=(True, True, True), converter=_bools3)
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(self.lengths))
+
+
+@_report_as(None)
+@attrs.frozen
+class SawtoothDrive(_Serial):
+    """Symmetric saw-tooth base (Sec. II): height moves linearly between -A and +A at speed 4 A nu.
+
+    ``phase`` in [0, 1) is the fraction of a period at t = 0; at phase 0 the
+    base is at -A moving up.
+    """
+
+    amplitude: float = attrs.field(converter=_positive("amplitude"))
+    frequency: float = attrs.field(converter=_positive("frequency"))
+    phase: float = attrs.field(default=0.0, converter=_phase)
+
+    @property
+    def top(self) -> float:
+        """Highest base position, A."""
+        return self.amplitude
+
+
+@_report_as(None)
+@attrs.frozen
+class SinusoidalDrive(_Serial):
+    """Sinusoidal base z_b = A sin(2 pi (nu t + phase)); ``tolerance`` for root finding (s)."""
+
+    amplitude: float = attrs.field(converter=_positive("amplitude"))
+    frequency: float = attrs.field(converter=_positive("frequency"))
+    phase: float = attrs.field(default=0.0, converter=_phase)
+    tolerance: float = attrs.field(default=1e-10, converter=_positive("tolerance"))
+
+    @property
+    def top(self) -> float:
+        return self.amplitude
+
+
+@_report_as(None)
+@attrs.frozen
+class StaticBase(_Serial):
+    """Flat immobile base at z = 0 (restitution ``Restitution.base``)."""
+
+    @property
+    def top(self) -> float:
+        return 0.0
+
+
+@_report_as(None)
+@attrs.frozen
+class Stabilisers(_Serial):
+    """Anti-collapse fixes of Sec. II (None/false = off).
+
+    ``wall_speed``: a particle whose radial speed after a wall impact is below
+    this gets that speed towards the axis; ``base_rest_speed``: a particle
+    whose velocity relative to the base is below this has v_z inverted.
+    """
+
+    wall_speed: float | None = attrs.field(default=1e-3, converter=_stabiliser("wall_speed"))
+    base_rest_speed: float | None = attrs.field(default=1e-4, converter=_stabiliser("base_rest_speed"))
+
+
+@_report_as(None)
+@attrs.frozen
+class RandomInitial(_Serial):
+    """Random initial state (Sec. II: "randomly placed ... with random velocities").
+
+    Velocity components are Normal(0, ``speed``) (m/s).  ``fill_height`` (m)
+    is the highest particle centre; None = for a cylinder the lowest height
+    whose fill region has packing fraction <= 0.2 (at least one diameter above
+    the base top), for a box the whole box.  ``placement``: "random"
+    (sequential insertion), "lattice" (jittered FCC) or "auto" (random if the
+    fill packing fraction is <= 0.25, else lattice).
+    """
+
+    seed: int = attrs.field(default=0, converter=_integer("seed", 0))
+    speed: float = attrs.field(default=0.5, converter=_nonneg("speed"))
+    fill_height: float | None = attrs.field(default=None, converter=_optional(lambda v: _real("fill_height", v)))
+    placement: Literal["auto", "random", "lattice"] = attrs.field(default="auto", converter=_placement)
+
+    _optional_none = ("fill_height",)
+
+
+@_report_as(None)
+@attrs.frozen(eq=False)
+class GivenInitial(_Serial):
+    """Explicit initial positions and velocities, (N, 3) float64, read-only, species-ordered."""
+
+    positions: np.ndarray = attrs.field(converter=_array_n3("positions"))
+    velocities: np.ndarray = attrs.field(converter=_array_n3("velocities"))
+
+    def __attrs_post_init__(self) -> None:
+        if self.positions.shape != self.velocities.shape:
+            raise _err("velocities", f"array of shape {self.velocities.shape}",
+                       f"the shape of positions, {self.positions.shape}")
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, GivenInitial):
+            return NotImplemented
+        return (np.array_equal(self.positions, other.positions)
+                and np.array_equal(self.velocities, other.velocities))
+
+    def __hash__(self) -> int:
+        h = hashlib.sha256(self.positions.tobytes())
+        h.update(self.velocities.tobytes())
+        return hash(h.digest())
+
+    def __repr__(self) -> str:
+        return f"GivenInitial(<{self.positions.shape[0]} particles>)"
+
+
+_CONTAINERS = {"Cylinder": Cylinder, "Box": Box}
+_BASES = {"SawtoothDrive": SawtoothDrive, "SinusoidalDrive": SinusoidalDrive, "StaticBase": StaticBase}
+_INITIALS = {"RandomInitial": RandomInitial, "GivenInitial": GivenInitial}
+
+
+def _tagged_from_dict(d: Any, path: str, choices: dict[str, type]) -> Any:
+    if not isinstance(d, Mapping):
+        raise ValidationError(path, _short(d), f"a table with type = one of {', '.join(choices)}")
+    if "type" not in d:
+        raise ValidationError(f"{path}.type", None, f"one of {', '.join(choices)}", "the type tag is missing")
+    typ = d["type"]
+    cls = choices.get(typ) if isinstance(typ, str) else None
+    if cls is None:
+        raise ValidationError(f"{path}.type", typ, f"one of {', '.join(choices)}",
+                              _suggest(typ, list(choices)) if isinstance(typ, str) else None)
+    return cls.from_dict(d, path)
+
+
+# --------------------------------------------------------------------------- Scene
+
+
+def _tuple_of_species(value: Any) -> tuple[Species, ...]:
+    if isinstance(value, Species):
+        value = (value,)
+    if not _is_seq(value) or len(value) == 0:
+        raise _err("species", _short(value), "a non-empty list of Species")
+    for i, s in enumerate(value):
+        if not isinstance(s, Species):
+            raise _err(f"species[{i}]", _short(s), "a Species")
+    return tuple(value)
+
+
+def _tuple_of_objects(value: Any) -> tuple[Any, ...]:
+    if value is None:
+        return ()
+    if not _is_seq(value):
+        raise _err("boundaries", _short(value), "a list of granular.Boundary instances")
+    return tuple(value)
+
+
+def _instance(field: str, types: tuple[type, ...], optional: bool = False):
+    names = " or ".join(t.__name__ for t in types) + (" or None" if optional else "")
+
+    def validator(inst, attribute, value) -> None:
+        if value is None and optional:
+            return
+        if not isinstance(value, types):
+            raise _err(field, _short(value), f"a {names}")
+    return validator
+
+
+@_report_as("")
+@attrs.frozen
+class Scene:
+    """A complete, validated system description (Sec. II of the paper).
+
+    ``rule``: a granular.CollisionRule, or None = constant restitution from
+    ``restitution``; ``boundaries``: extra user granular.Boundary instances.
+    """
+
+    species: tuple[Species, ...] = attrs.field(converter=_tuple_of_species)
+    restitution: Restitution = attrs.field(validator=_instance("restitution", (Restitution,)))
+    container: Cylinder | Box = attrs.field(validator=_instance("container", (Cylinder, Box)))
+    gravity: tuple[float, float, float] = attrs.field(default=(0.0, 0.0, -9.81), converter=_vector3("gravity"))
+    base: SawtoothDrive | SinusoidalDrive | StaticBase | None = attrs.field(
+        default=None, validator=_instance("base", (SawtoothDrive, SinusoidalDrive, StaticBase), optional=True))
+    initial: RandomInitial | GivenInitial = attrs.field(
+        factory=RandomInitial, validator=_instance("initial", (RandomInitial, GivenInitial)))
+    stabilisers: Stabilisers = attrs.field(factory=Stabilisers,
+                                           validator=_instance("stabilisers", (Stabilisers,)))
+    rule: Any = attrs.field(default=None)
+    boundaries: tuple[Any, ...] = attrs.field(default=(), converter=_tuple_of_objects)
+
+    # ------------------------------------------------------------ validation
+
+    def __attrs_post_init__(self) -> None:
+        sp = self.species
+        n = self.n_particles
+        if n < 1:
+            raise _err("species", [s.count for s in sp], "counts >= 0 with at least one particle in total")
+        seen: dict[str, int] = {}
+        for i, s in enumerate(sp):
+            if s.name in seen:
+                raise _err(f"species[{i}].name", s.name, f"a name not used by species[{seen[s.name]}]")
+            seen[s.name] = i
+        S = len(sp)
+        r = self.restitution
+        if r.n_species != S:
+            raise _err("restitution.pair", r.pair, f"a {S} x {S} matrix (one row per species)")
+        if isinstance(self.rule, (str, bytes, numbers.Number, Mapping, list, tuple)):
+            raise _err("rule", _short(self.rule), "a granular.CollisionRule instance or None")
+        for i, b in enumerate(self.boundaries):
+            if b is None or isinstance(b, (str, bytes, numbers.Number, Mapping, list, tuple)):
+                raise _err(f"boundaries[{i}]", _short(b), "a granular.Boundary instance")
+        c = self.container
+        dmax = self.max_diameter
+        g = self.gravity
+        if isinstance(c, Cylinder):
+            if g[0] != 0.0 or g[1] != 0.0:
+                raise _err("gravity", g, "a vector along the cylinder axis, (0, 0, g_z)",
+                           "a Cylinder needs gravity along its axis z")
+            if c.radius <= 0.5 * dmax * (1 + 1e-9):
+                raise _err("container.radius", c.radius, f"larger than the largest radius {0.5 * dmax!r}")
+        else:
+            if self.base is not None and c.periodic[2]:
+                raise _err("base", type(self.base).__name__,
+                           "None in a Box whose z axis is periodic",
+                           "set periodic=(..., ..., False) so the z = 0 face can be the base")
+            for ax in range(3):
+                L = c.lengths[ax]
+                if c.periodic[ax] and L < 3.0 * dmax:
+                    raise _err(f"container.lengths[{ax}]", L,
+                               f">= 3 x the largest diameter = {3 * dmax!r} along a periodic axis",
+                               "the cell grid needs 3 cells per periodic axis")
+                low = self.base_top if (ax == 2 and self.base is not None) else 0.0
+                if not c.periodic[ax] and L - low <= dmax * (1 + 1e-9):
+                    raise _err(f"container.lengths[{ax}]", L,
+                               f"> {low + dmax!r} (the largest diameter"
+                               + (" above the base top)" if low else ")"))
+        if isinstance(self.initial, GivenInitial):
+            self._check_given()
+        else:
+            self._check_random()
+
+    def _check_given(self) -> None:
+        gi = self.initial
+        n = self.n_particles
+        if gi.positions.shape[0] != n:
+            raise _err("initial.positions", f"array of shape {gi.positions.shape}",
+                       f"({n}, 3): one row per particle of the species counts")
+        self._check_inside(gi.positions, "initial.positions")
+        pair = _first_overlap(gi.positions, self.radii, self._tree_boxsize())
+        if pair is not None:
+            i, j, dist, contact = pair
+            raise _err("initial.positions", f"particles {i} and {j}",
+                       "non-overlapping spheres",
+                       f"distance {dist!r} < contact distance {contact!r}")
+
+    def _check_inside(self, pos: np.ndarray, field: str) -> None:
+        radii = self.radii
+        c = self.container
+        tol = _TOL * self.max_diameter
+        bt = self.base_top
+        if isinstance(c, Cylinder):
+            rho = np.hypot(pos[:, 0], pos[:, 1])
+            bad = rho > c.radius - radii + tol
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise _err(f"{field}[{i}]", tuple(pos[i].tolist()),
+                           f"inside the cylinder: sqrt(x^2 + y^2) <= R - r = {c.radius - radii[i]!r}",
+                           f"particle {i} has sqrt(x^2 + y^2) = {rho[i]!r}")
+            if bt is not None:
+                bad = pos[:, 2] < bt + radii - tol
+                if bad.any():
+                    i = int(np.flatnonzero(bad)[0])
+                    raise _err(f"{field}[{i}]", tuple(pos[i].tolist()),
+                               f"above the base: z >= base top + r = {bt + radii[i]!r}",
+                               f"particle {i}")
+            return
+        for ax in range(3):
+            L = c.lengths[ax]
+            x = pos[:, ax]
+            if c.periodic[ax]:
+                bad = (x < 0.0) | (x >= L)
+                allowed = f"in [0, {L!r}) along periodic axis {ax}"
+                lo = np.zeros_like(x)
+            else:
+                lo = radii + (bt if (ax == 2 and bt is not None) else 0.0)
+                bad = (x < lo - tol) | (x > L - radii + tol)
+                allowed = f"in [r{' + base top' if ax == 2 and bt else ''}, L - r] along walled axis {ax}"
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise _err(f"{field}[{i}]", tuple(pos[i].tolist()), allowed,
+                           f"particle {i} (radius {radii[i]!r}) is outside the box")
+
+    # ------------------------------------------------------------ derived quantities
+
+    @property
+    def n_species(self) -> int:
+        return len(self.species)
+
+    @property
+    def counts(self) -> tuple[int, ...]:
+        return tuple(s.count for s in self.species)
+
+    @property
+    def n_particles(self) -> int:
+        return sum(self.counts)
+
+    @property
+    def species_of(self) -> np.ndarray:
+        """(N,) int32 species index per particle (species 0 first)."""
+        return np.repeat(np.arange(self.n_species, dtype=np.int32), self.counts)
+
+    @property
+    def radii(self) -> np.ndarray:
+        """(N,) particle radii (m)."""
+        return np.repeat(np.array([s.radius for s in self.species]), self.counts)
+
+    @property
+    def masses(self) -> np.ndarray:
+        """(N,) particle masses (kg)."""
+        return np.repeat(np.array([s.mass for s in self.species]), self.counts)
+
+    @property
+    def max_diameter(self) -> float:
+        return max(s.diameter for s in self.species if s.count > 0) if self.n_particles else \
+            max(s.diameter for s in self.species)
+
+    @property
+    def base_top(self) -> float | None:
+        """Highest base position (A for a drive, 0 for StaticBase, None without base)."""
+        return None if self.base is None else self.base.top
+
+    @property
+    def fully_periodic(self) -> bool:
+        return isinstance(self.container, Box) and all(self.container.periodic)
+
+    @property
+    def particle_volume(self) -> float:
+        return sum(s.count * s.volume for s in self.species)
+
+    def _margin(self) -> float:
+        return min(1e-9, 1e-6 * min(s.diameter for s in self.species))
+
+    def _floor(self) -> float:
+        """Lowest z reachable by material at placement (base top, else 0)."""
+        return self.base_top if self.base is not None else 0.0
+
+    def fill_height(self) -> float:
+        """Highest particle centre of the random initial state (m); see RandomInitial."""
+        ini = self.initial
+        rmax = 0.5 * self.max_diameter
+        c = self.container
+        if isinstance(ini, RandomInitial) and ini.fill_height is not None:
+            return ini.fill_height
+        if isinstance(c, Cylinder):
+            z0 = self._floor()
+            h = z0 - rmax + self.particle_volume / (DEFAULT_FILL_FRACTION * math.pi * c.radius ** 2)
+            return max(h, z0 + 2.0 * rmax)
+        if c.periodic[2]:
+            return c.lengths[2]
+        return c.lengths[2] - rmax - self._margin()
+
+    def fill_packing_fraction(self) -> float:
+        """Packing fraction (Eq. 5) of the fill region: particle volume over the
+        container volume between the base top (or 0) and fill height + largest radius."""
+        return self.particle_volume / self._fill_volume()
+
+    def _fill_volume(self) -> float:
+        c = self.container
+        rmax = 0.5 * self.max_diameter
+        if isinstance(c, Cylinder):
+            return math.pi * c.radius ** 2 * (self.fill_height() + rmax - self._floor())
+        Lx, Ly, Lz = c.lengths
+        if c.periodic[2]:
+            return Lx * Ly * Lz
+        return Lx * Ly * (min(Lz, self.fill_height() + rmax) - self._floor())
+
+    def placement(self) -> str:
+        """The placement method initial_state() uses: "random" or "lattice"."""
+        ini = self.initial
+        if not isinstance(ini, RandomInitial):
+            return "given"
+        if ini.placement != "auto":
+            return ini.placement
+        return "random" if self.fill_packing_fraction() <= AUTO_LATTICE_ABOVE else "lattice"
+
+    def _check_random(self) -> None:
+        ini = self.initial
+        c = self.container
+        rmax = 0.5 * self.max_diameter
+        m = self._margin()
+        if ini.fill_height is not None:
+            H = ini.fill_height
+            lowest = self._floor() + rmax + m
+            if isinstance(c, Box) and c.periodic[2]:
+                raise _err("initial.fill_height", H, "None in a Box whose z axis is periodic (filled whole)")
+            if H < lowest:
+                raise _err("initial.fill_height", H,
+                           f">= {lowest!r} (base top + largest radius + margin {m:g} m)")
+            if isinstance(c, Box) and H > c.lengths[2] - rmax - m:
+                raise _err("initial.fill_height", H,
+                           f"<= Lz - largest radius = {c.lengths[2] - rmax - m!r}")
+        eta = self.fill_packing_fraction()
+        method = self.placement()
+        if method == "random" and eta > RANDOM_PLACEMENT_LIMIT:
+            raise _err("initial.placement", ini.placement,
+                       f"a fill packing fraction <= {RANDOM_PLACEMENT_LIMIT} for random sequential placement",
+                       f"the {self.n_particles} particles would fill {eta:.3f} of the fill region "
+                       f"(volume {self._fill_volume():.4g} m^3); random placement fails above "
+                       f"~{RANDOM_PLACEMENT_LIMIT}; use placement='lattice', a larger fill_height or container")
+        if method == "lattice":
+            eta_l = self.n_particles * math.pi * self.max_diameter ** 3 / 6.0 / self._fill_volume()
+            if eta_l > LATTICE_PLACEMENT_LIMIT:
+                raise _err("initial.placement", ini.placement,
+                           f"a lattice packing fraction <= {LATTICE_PLACEMENT_LIMIT}",
+                           f"{self.n_particles} lattice sites of spacing > largest diameter "
+                           f"{self.max_diameter!r} would fill {eta_l:.3f} of the fill region "
+                           f"(fill packing fraction {eta:.3f}); a lattice fails above ~{LATTICE_PLACEMENT_LIMIT}; "
+                           "use fewer particles, a larger fill_height or container")
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Domain (lo(3,), hi(3,)) for the cell grid at t = 0.
+
+        Cylinder: [-R, R]^2 in x, y; z from the lowest base position (-A, 0 for
+        StaticBase, lowest particle bottom without a base) to the fill height
+        (or highest particle centre) + largest radius.  Box: [0, L), with z lo
+        = -A for a drive.  Particles may later rise above hi z.
+        """
+        c = self.container
+        rmax = 0.5 * self.max_diameter
+        if isinstance(c, Cylinder):
+            lo = np.array([-c.radius, -c.radius, 0.0])
+            hi = np.array([c.radius, c.radius, 0.0])
+            if isinstance(self.initial, GivenInitial):
+                z = self.initial.positions[:, 2]
+                zlo, ztop = float(z.min()) - rmax, float(z.max()) + rmax
+            else:
+                zlo, ztop = self._floor(), self.fill_height() + rmax
+            if self.base is not None:
+                zlo = -self.base.top if self.base.top > 0 else 0.0
+            lo[2], hi[2] = zlo, max(ztop, zlo + self.max_diameter)
+            return lo, hi
+        lo = np.zeros(3)
+        hi = np.array(c.lengths, dtype=float)
+        if self.base is not None:
+            lo[2] = -self.base.top
+        return lo, hi
+
+    def _tree_boxsize(self) -> np.ndarray | None:
+        c = self.container
+        if isinstance(c, Cylinder) or not any(c.periodic):
+            return None
+        big = 4.0 * (max(c.lengths) + self.max_diameter)
+        return np.array([L if p else big for L, p in zip(c.lengths, c.periodic)])
+
+    # ------------------------------------------------------------ initial state
+
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(positions (N, 3), velocities (N, 3)), deterministic in RandomInitial.seed.
+
+        Velocity components are Normal(0, speed); in a fully periodic box the
+        mass-weighted mean velocity is removed (zero total momentum).
+        """
+        ini = self.initial
+        if isinstance(ini, GivenInitial):
+            return ini.positions.copy(), ini.velocities.copy()
+        ss = np.random.SeedSequence(ini.seed)
+        pos_ss, vel_ss = ss.spawn(2)
+        rng = np.random.default_rng(pos_ss)
+        if self.placement() == "random":
+            pos = self._place_random(rng)
+        else:
+            pos = self._place_lattice(rng)
+        self._check_inside(pos, "initial_state positions")
+        pair = _first_overlap(pos, self.radii, self._tree_boxsize())
+        if pair is not None:  # guaranteed by construction
+            raise RuntimeError(f"internal error: placement produced overlapping particles {pair}")
+        vrng = np.random.default_rng(vel_ss)
+        vel = vrng.normal(0.0, ini.speed, size=(self.n_particles, 3)) if ini.speed > 0 else \
+            np.zeros((self.n_particles, 3))
+        if self.fully_periodic:
+            m = self.masses
+            vel -= (m[:, None] * vel).sum(axis=0) / m.sum()
+        return pos, vel
+
+    def _species_region(self, r: float) -> tuple[np.ndarray, np.ndarray, float | None]:
+        """Centre region of a sphere of radius r: (lo(3,), hi(3,), disk radius or None)."""
+        c = self.container
+        m = self._margin()
+        H = self.fill_height()
+        if isinstance(c, Cylinder):
+            rc = c.radius - r - m
+            zlo = self._floor() + r + m
+            return np.array([-rc, -rc, zlo]), np.array([rc, rc, max(H, zlo)]), rc
+        lo = np.zeros(3)
+        hi = np.array(c.lengths, dtype=float)
+        for ax in range(3):
+            if not c.periodic[ax]:
+                lo[ax] = r + m + (self._floor() if ax == 2 else 0.0)
+                hi[ax] = (min(H, c.lengths[2] - r - m) if ax == 2 else c.lengths[ax] - r - m)
+        return lo, hi, None
+
+    def _place_random(self, rng: np.random.Generator) -> np.ndarray:
+        """Random sequential insertion in batches (larger spheres first), cKDTree-accelerated."""
+        from scipy.spatial import cKDTree
+
+        boxsize = self._tree_boxsize()
+        periodic = (np.array(self.container.periodic) if isinstance(self.container, Box)
+                    else np.zeros(3, bool))
+        order = sorted(range(self.n_species), key=lambda s: -self.species[s].diameter)
+        placed: dict[int, np.ndarray] = {}
+        trees: list[tuple[Any, float]] = []  # (tree, radius) of completed species
+        max_candidates = 200 * self.n_particles + 10 ** 6
+        for s in order:
+            sp = self.species[s]
+            r = sp.radius
+            need = sp.count
+            if need == 0:
+                placed[s] = np.zeros((0, 3))
+                continue
+            lo, hi, rc = self._species_region(r)
+            region_vol = (math.pi * rc ** 2 if rc is not None else (hi[0] - lo[0]) * (hi[1] - lo[1])) \
+                * max(hi[2] - lo[2], r)
+            cap = max(64, int(0.05 * region_vol / sp.volume))
+            got: list[np.ndarray] = []
+            n_got = 0
+            own_tree = None
+            acc = 1.0
+            tried = 0
+            while n_got < need:
+                k = int(min(max(64, (need - n_got) / max(acc, 1e-3) * 1.2), cap))
+                tried += k
+                if tried > max_candidates:
+                    raise ValidationError(
+                        "initial", self.initial,
+                        "a fill region where random sequential placement can succeed",
+                        f"placed only {sum(len(v) for v in placed.values()) + n_got} of "
+                        f"{self.n_particles} particles after {tried} candidates (fill packing fraction "
+                        f"{self.fill_packing_fraction():.3f}); use placement='lattice' or more room")
+                cand = _sample(rng, k, lo, hi, rc, periodic)
+                ok = np.ones(k, bool)
+                for tree, rt in trees:
+                    d, _ = tree.query(cand, k=1, distance_upper_bound=r + rt)
+                    ok &= d >= r + rt
+                if own_tree is not None:
+                    d, _ = own_tree.query(cand, k=1, distance_upper_bound=2 * r)
+                    ok &= d >= 2 * r
+                cand = cand[ok]
+                if len(cand) > 1:
+                    pairs = cKDTree(cand, boxsize=boxsize).query_pairs(2 * r, output_type="ndarray")
+                    if len(pairs):
+                        keep = np.ones(len(cand), bool)
+                        keep[pairs.max(axis=1)] = False
+                        cand = cand[keep]
+                acc = max(len(cand) / k, 1e-4)
+                cand = cand[: need - n_got]
+                if len(cand):
+                    got.append(cand)
+                    n_got += len(cand)
+                    own = np.concatenate(got)
+                    own_tree = cKDTree(own, boxsize=boxsize)
+            placed[s] = np.concatenate(got)
+            trees.append((own_tree, r))
+        return np.concatenate([placed[s] for s in range(self.n_species)])
+
+    def _place_lattice(self, rng: np.random.Generator) -> np.ndarray:
+        """Jittered FCC lattice, nearest-neighbour spacing > largest diameter (vectorised)."""
+        rmax = 0.5 * self.max_diameter
+        lo, hi, rc = self._species_region(rmax)
+        periodic = (tuple(self.container.periodic) if isinstance(self.container, Box)
+                    else (False, False, False))
+        sites = _fcc_sites(lo, hi, periodic, rc, self.n_particles, self.max_diameter, rng)
+        if sites is None:
+            raise ValidationError(
+                "initial", self.initial, "a fill region that holds the particles on a lattice",
+                f"no FCC lattice with spacing > {self.max_diameter!r} has {self.n_particles} sites in the "
+                f"fill region (fill packing fraction {self.fill_packing_fraction():.3f}); use fewer "
+                "particles, a larger fill_height or container")
+        pick = rng.permutation(len(sites))[: self.n_particles]
+        return sites[pick]
+
+    # ------------------------------------------------------------ serialisation
+
+    def to_dict(self) -> dict:
+        """Lossless, type-tagged dict of builtins (TOML/JSON-ready)."""
+        d: dict[str, Any] = {
+            "type": "Scene",
+            "format_version": FORMAT_VERSION,
+            "species": [s.to_dict() for s in self.species],
+            "restitution": self.restitution.to_dict(),
+            "container": self.container.to_dict(),
+            "gravity": list(self.gravity),
+        }
+        if self.base is not None:
+            d["base"] = self.base.to_dict()
+        d["initial"] = self.initial.to_dict()
+        d["stabilisers"] = self.stabilisers.to_dict()
+        if self.rule is not None:
+            d["rule"] = _ext_to_dict(self.rule, "rule")
+        d["boundaries"] = [_ext_to_dict(b, f"boundaries[{i}]") for i, b in enumerate(self.boundaries)]
+        return d
+
+    _KEYS: ClassVar[tuple[str, ...]] = ("type", "format_version", "species", "restitution", "container",
+                                        "gravity", "base", "initial", "stabilisers", "rule", "boundaries")
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "Scene":
+        """Rebuild a scene from :meth:`to_dict` output (unknown keys are errors)."""
+        _check_keys(d, "", cls._KEYS, "Scene")
+        if d.get("type", "Scene") != "Scene":
+            raise ValidationError("type", d["type"], "'Scene'")
+        if d.get("format_version", FORMAT_VERSION) != FORMAT_VERSION:
+            raise ValidationError("format_version", d["format_version"], f"{FORMAT_VERSION}")
+        for key in ("species", "restitution", "container"):
+            if key not in d:
+                raise ValidationError(key, None, "a required key", "missing")
+        sp = d["species"]
+        if not isinstance(sp, list) or not sp:
+            raise ValidationError("species", _short(sp), "a non-empty list of species tables")
+        kwargs: dict[str, Any] = {
+            "species": [Species.from_dict(s, f"species[{i}]") for i, s in enumerate(sp)],
+            "restitution": Restitution.from_dict(d["restitution"], "restitution"),
+            "container": _tagged_from_dict(d["container"], "container", _CONTAINERS),
+        }
+        if "gravity" in d:
+            kwargs["gravity"] = d["gravity"]
+        if "base" in d:
+            kwargs["base"] = _tagged_from_dict(d["base"], "base", _BASES)
+        if "initial" in d:
+            kwargs["initial"] = _tagged_from_dict(d["initial"], "initial", _INITIALS)
+        if "stabilisers" in d:
+            kwargs["stabilisers"] = Stabilisers.from_dict(d["stabilisers"], "stabilisers")
+        if "rule" in d:
+            kwargs["rule"] = _ext_from_dict(d["rule"], "rule")
+        if "boundaries" in d:
+            bs = d["boundaries"]
+            if not isinstance(bs, list):
+                raise ValidationError("boundaries", _short(bs), "a list of boundary tables")
+            kwargs["boundaries"] = [_ext_from_dict(b, f"boundaries[{i}]") for i, b in enumerate(bs)]
+        return cls(**kwargs)
+
+    def to_toml_str(self) -> str:
+        """The scene as TOML text (floats at repr precision)."""
+        import tomli_w
+
+        d = self.to_dict()
+        try:
+            return tomli_w.dumps(d)
+        except (TypeError, ValueError) as e:  # pragma: no cover - _plain guarantees types
+            raise ValidationError("scene", "to_toml", "TOML-serialisable values", str(e)) from None
+
+    def to_toml(self, path: str | Path | None = None) -> str:
+        """Write the scene as TOML to ``path`` (if given); returns the text."""
+        text = self.to_toml_str()
+        if path is not None:
+            Path(path).write_text(text, encoding="utf-8")
+        return text
+
+    @classmethod
+    def from_toml_str(cls, text: str) -> "Scene":
+        try:
+            d = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ValidationError("scene", "TOML text", "valid TOML", str(e)) from None
+        return cls.from_dict(d)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "Scene":
+        """Read a scene written by :meth:`to_toml`."""
+        return cls.from_toml_str(Path(path).read_text(encoding="utf-8"))
+
+    def canonical_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+    def digest(self) -> str:
+        """sha256 hex digest of the canonical JSON of to_dict() (stable cache key)."""
+        return hashlib.sha256(self.canonical_json().encode("utf-8")).hexdigest()
+
+    def evolve(self, **changes: Any) -> "Scene":
+        """A copy with ``changes`` applied (revalidated)."""
+        return attrs.evolve(self, **changes)
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+
+def _first_overlap(pos: np.ndarray, radii: np.ndarray, boxsize: np.ndarray | None
+                   ) -> tuple[int, int, float, float] | None:
+    """First overlapping pair (i, j, distance, contact distance), or None."""
+    from scipy.spatial import cKDTree
+
+    if len(pos) < 2:
+        return None
+    p = pos  # periodic axes are in [0, L); walled axes are >= 0 and far below boxsize
+    tree = cKDTree(p, boxsize=boxsize)
+    pairs = tree.query_pairs(2.0 * float(radii.max()) * (1 - _TOL), output_type="ndarray")
+    if len(pairs) == 0:
+        return None
+    d = p[pairs[:, 0]] - p[pairs[:, 1]]
+    if boxsize is not None:
+        d -= boxsize * np.round(d / boxsize)
+    dist = np.sqrt((d * d).sum(axis=1))
+    contact = radii[pairs[:, 0]] + radii[pairs[:, 1]]
+    bad = dist < contact * (1 - _TOL)
+    if not bad.any():
+        return None
+    idx = np.flatnonzero(bad)
+    k = idx[np.lexsort((pairs[idx, 1], pairs[idx, 0]))[0]]
+    i, j = sorted((int(pairs[k, 0]), int(pairs[k, 1])))
+    return i, j, float(dist[k]), float(contact[k])
+
+
+def _sample(rng: np.random.Generator, k: int, lo: np.ndarray, hi: np.ndarray, rc: float | None,
+            periodic: np.ndarray) -> np.ndarray:
+    out = np.empty((k, 3))
+    if rc is not None:
+        rho = rc * np.sqrt(rng.random(k))
+        th = 2.0 * math.pi * rng.random(k)
+        out[:, 0] = rho * np.cos(th)
+        out[:, 1] = rho * np.sin(th)
+        out[:, 2] = lo[2] + (hi[2] - lo[2]) * rng.random(k)
+        return out
+    for ax in range(3):
+        x = lo[ax] + (hi[ax] - lo[ax]) * rng.random(k)
+        if periodic[ax]:
+            x[x >= hi[ax]] = lo[ax]
+        out[:, ax] = x
+    return out
+
+
+def _axis(lo: float, hi: float, periodic: bool, m: int) -> tuple[np.ndarray, float]:
+    """Half-plane coordinates of an FCC axis and their spacing h."""
+    if periodic:
+        h = (hi - lo) / m
+        return lo + (np.arange(m) + 0.5) * h, h
+    if m == 1:
+        return np.array([0.5 * (lo + hi)]), math.inf
+    h = (hi - lo) / (m - 1)
+    return lo + np.arange(m) * h, h
+
+
+def _fcc_nn(h: Sequence[float], m: Sequence[int], periodic: Sequence[bool]) -> float:
+    """Nearest-neighbour distance of the FCC half-plane grid (parity i+j+k even)."""
+    best = math.inf
+    for a in range(3):
+        if (periodic[a] and m[a] >= 4) or (not periodic[a] and m[a] >= 3):
+            best = min(best, 2.0 * h[a])
+        for b in range(a + 1, 3):
+            if m[a] >= 2 and m[b] >= 2:
+                best = min(best, math.hypot(h[a], h[b]))
+    return best
+
+
+def _axis_candidates(lo: float, hi: float, periodic: bool, h0: float, dmin_h: float) -> list[int]:
+    ext = hi - lo
+    if not periodic and ext <= 0:
+        return [1]
+    m_hi = int(ext / dmin_h) + 2
+    a = max(1, int(ext / (2.5 * h0)))
+    b = min(m_hi, int(ext / (h0 / 2.5)) + 2)
+    ms = [m for m in range(a, max(a, b) + 1) if not periodic or m % 2 == 0]
+    if not periodic:
+        ms = sorted(set(ms) | {1, 2})
+    return ms or ([2] if periodic else [1])
+
+
+def _disk_counts(cx: np.ndarray, cy: np.ndarray, rc: float) -> tuple[int, int]:
+    inside = (cx[:, None] ** 2 + cy[None, :] ** 2) <= rc * rc * (1 + 1e-12)
+    par = (np.arange(len(cx))[:, None] + np.arange(len(cy))[None, :]) % 2
+    return int((inside & (par == 0)).sum()), int((inside & (par == 1)).sum())
+
+
+def _fcc_search(lo, hi, periodic, rc, n, dmax):
+    """Best (m(3,), nn) grid with >= n sites, maximising the nearest-neighbour distance."""
+    ext = [hi[a] - lo[a] if periodic[a] or hi[a] > lo[a] else 0.0 for a in range(3)]
+    vol = 1.0
+    for a in range(3):
+        vol *= max(ext[a], dmax)
+    h0 = (vol / (2.0 * n)) ** (1.0 / 3.0)
+    best = None
+    if rc is not None:
+        mxy = _axis_candidates(lo[0], hi[0], False, h0, dmax / 2)
+        mzs = _axis_candidates(lo[2], hi[2], False, h0, dmax / 2)
+        for mx in mxy:
+            cx, hx = _axis(lo[0], hi[0], False, mx)
+            c0, c1 = _disk_counts(cx, cx, rc)
+            for mz in mzs:
+                count = ((mz + 1) // 2) * c0 + (mz // 2) * c1
+                if count < n:
+                    continue
+                _, hz = _axis(lo[2], hi[2], False, mz)
+                nn = _fcc_nn((hx, hx, hz), (mx, mx, mz), (False, False, False))
+                if best is None or nn > best[1] * (1 + 1e-12):
+                    best = ((mx, mx, mz), nn)
+                break  # larger mz only shrinks hz
+        return best
+    cands = [_axis_candidates(lo[a], hi[a], periodic[a], h0, dmax / 2) for a in range(3)]
+    for mx in cands[0]:
+        for my in cands[1]:
+            start = bisect.bisect_left(cands[2], math.ceil(2.0 * n / (mx * my)) - 1)
+            for mz in cands[2][start:]:
+                total = mx * my * mz
+                count = total // 2 if (mx % 2 == 0 or my % 2 == 0 or mz % 2 == 0) else (total + 1) // 2
+                if count < n:
+                    continue
+                h = [_axis(lo[a], hi[a], periodic[a], m)[1] for a, m in enumerate((mx, my, mz))]
+                nn = _fcc_nn(h, (mx, my, mz), periodic)
+                if best is None or nn > best[1] * (1 + 1e-12):
+                    best = ((mx, my, mz), nn)
+                break
+    return best
+
+
+def _fcc_grid(lo, hi, periodic, rc, m) -> np.ndarray:
+    axes = [_axis(lo[a], hi[a], periodic[a], m[a])[0] for a in range(3)]
+    i, j, k = np.meshgrid(np.arange(m[0]), np.arange(m[1]), np.arange(m[2]), indexing="ij")
+    keep = ((i + j + k) % 2 == 0)
+    pts = np.stack([axes[0][i[keep]], axes[1][j[keep]], axes[2][k[keep]]], axis=1)
+    if rc is not None:
+        pts = pts[pts[:, 0] ** 2 + pts[:, 1] ** 2 <= rc * rc * (1 + 1e-12)]
+    return pts
+
+
+def _fcc_sites(lo, hi, periodic, rc, n, dmax, rng) -> np.ndarray | None:
+    """>= n jittered FCC sites in the centre region, pairwise distance > dmax, or None."""
+    found = _fcc_search(lo, hi, periodic, rc, n, dmax)
+    if found is None or found[1] <= dmax * (1 + 1e-9):
+        return None
+    m, nn = found
+    jitter = 0.25 * (nn - dmax)
+    for _ in range(60):
+        lo2 = np.array(lo, float)
+        hi2 = np.array(hi, float)
+        for a in range(3):
+            if not periodic[a] and hi[a] - lo[a] > 2 * jitter:
+                lo2[a] += jitter
+                hi2[a] -= jitter
+            elif not periodic[a]:
+                lo2[a] = hi2[a] = 0.5 * (lo[a] + hi[a])
+        rc2 = None if rc is None else rc - jitter  # x, y extents already shrunk to +-rc2
+        h = [_axis(lo2[a], hi2[a], periodic[a], m[a])[1] for a in range(3)]
+        nn2 = _fcc_nn(h, m, periodic)
+        pts = _fcc_grid(lo2, hi2, periodic, rc2, m)
+        if len(pts) >= n and nn2 - 2 * jitter > dmax * (1 + 1e-9):
+            if jitter > 0:
+                pts = pts + rng.uniform(-1, 1, size=pts.shape) * (jitter / math.sqrt(3.0))
+                for a in range(3):
+                    if periodic[a]:
+                        L = hi[a] - lo[a]
+                        pts[:, a] = lo[a] + np.mod(pts[:, a] - lo[a], L)
+                        pts[pts[:, a] >= hi[a], a] = lo[a]
+            return pts
+        jitter *= 0.5
+        if jitter < 1e-15 * dmax:
+            jitter = 0.0
+    return None
+
+
+# --------------------------------------------------------------------------- the paper's scene
+
+
+def paper_scene(n1: int = 525, n2: int = 270, size_ratio: float = 0.8, mass_ratio: float = 0.512,
+                d1: float = 5e-3, density1: float = 2500.0, radius: float = 0.0725,
+                frequency: float = 50.0, amplitude: float = 1.74e-3, c: float = 0.91,
+                c_wall: float = 0.68, c_base: float = 0.88, drive: str = "sawtooth",
+                seed: int = 0, g: float = 9.81) -> Scene:
+    """The paper's system (Sec. II, III A): 145 mm cylinder, base A = 1.74 mm at 50 Hz.
+
+    Species 1 (index 0): glass spheres d1 = 5 mm, density 2500 kg/m^3;
+    species 2: d2 = size_ratio * d1, m2 = mass_ratio * m1 (given by mass).
+    ``drive``: "sawtooth" (the paper) or "sinusoidal".
+    """
+    s1 = Species("species1", d1, n1, density=density1)
+    with _prefixed(""):
+        ratio = _positive("size_ratio")(size_ratio)
+        mratio = _positive("mass_ratio")(mass_ratio)
+    s2 = Species("species2", ratio * s1.diameter, n2, mass=mratio * s1.mass)
+    drives = {"sawtooth": SawtoothDrive, "sinusoidal": SinusoidalDrive}
+    if drive not in drives:
+        raise ValidationError("drive", drive, "'sawtooth' or 'sinusoidal'",
+                              _suggest(drive, list(drives)) if isinstance(drive, str) else None)
+    base = drives[drive](amplitude=amplitude, frequency=frequency)
+    with _prefixed(""):
+        gz = _positive("g")(g)
+    return Scene(
+        species=(s1, s2),
+        restitution=Restitution.uniform(2, pair=c, wall=c_wall, base=c_base),
+        container=Cylinder(radius),
+        gravity=(0.0, 0.0, -gz),
+        base=base,
+        initial=RandomInitial(seed=seed),
+    )
