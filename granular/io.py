@@ -1,0 +1,377 @@
+"""HDF5 run files: one file per run, written atomically.
+
+Layout (``format="granular-run"``, ``format_version=1``)::
+
+    /                 attrs: format, format_version, granular_version, seed (absent if
+                             unknown), created (ISO 8601 UTC), n_samples, elapsed (s),
+                             gravity (m/s^2), meta (JSON)
+    /scene            attrs["toml"] = scene TOML text (absent if unknown)
+    /counters         attrs: one per counter (numbers)
+    /ledger           count (5, S, S) int64, energy (5, S, S) float64, time () float64,
+                      n_per_species (S,) int64; attrs["kinds"] (JSON list)
+    /fields           attrs: grid (JSON of Grid.to_dict()), species (JSON list of
+                             {name, diameter, mass, count}), protocol (JSON or "null"),
+                             restitution_pair (JSON or "null")
+    /fields/<name>    mean, stderr: equal-shape float64 datasets (names: see
+                      granular.sampling.FIELD_DESCRIPTIONS)
+    /series           time (n,), T (n, S): per-sample global temperatures
+    /snapshots        time (T,), positions (T, N, 3) float32, velocities (T, N, 3) float32,
+                      species (N,) int32, radii (N,), base_height (T,)   [optional]
+    /checkpoint       Simulation.get_state() arrays; nested dicts as sub-groups,
+                      strings / None in attrs                            [optional]
+
+:func:`write_run` writes to a temporary file in the destination directory,
+flushes, fsyncs and ``os.replace``-s it over the destination, so a crash
+leaves either the old file or the new one, never a partial file.
+:func:`read_run` returns a :class:`RunFile`; any truncated, corrupt or
+foreign file raises :class:`granular.errors.CorruptFileError` naming the
+path and the problem.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import observables as obs
+from .errors import CorruptFileError
+from .sampling import Protocol, Results, Snapshots, SpeciesInfo, scene_from_toml_text
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "write_run", "read_run", "RunFile"]
+
+FORMAT = "granular-run"
+FORMAT_VERSION = 1
+
+
+def _json(obj):
+    def default(o):
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        if isinstance(o, (np.integer,)):
+            return int(o)
+        if isinstance(o, (np.floating,)):
+            return float(o)
+        if isinstance(o, tuple):
+            return list(o)
+        return str(o)
+    return json.dumps(obj, default=default)
+
+
+def _write_tree(group, mapping):
+    for key, value in mapping.items():
+        key = str(key)
+        if isinstance(value, dict):
+            _write_tree(group.create_group(key), value)
+        elif value is None:
+            group.attrs[key] = "__none__"
+        elif isinstance(value, (str, bytes)):
+            group.attrs[key] = value
+        else:
+            group.create_dataset(key, data=np.asarray(value))
+
+
+def _read_tree(group):
+    out = {}
+    for key, value in group.attrs.items():
+        if isinstance(value, bytes):
+            value = value.decode()
+        out[key] = None if isinstance(value, str) and value == "__none__" else value
+    for key, item in group.items():
+        out[key] = _read_tree(item) if isinstance(item, h5py.Group) else item[()]
+    return out
+
+
+def _fsync_dir(directory):
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_run(path, results, *, checkpoint=None, snapshots=None, scene_toml=None,
+              compression="gzip"):
+    """Write ``results`` (a :class:`granular.sampling.Results`) to ``path`` atomically.
+
+    ``checkpoint``: optional dict from ``sim.get_state()``.  ``snapshots``:
+    overrides ``results.snapshots``.  ``scene_toml`` overrides
+    ``results.scene_toml``.  Returns the path.
+    """
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    directory.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            _write_contents(f, results, checkpoint, snapshots, scene_toml, compression)
+            f.flush()
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(directory)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def _write_contents(f, results, checkpoint, snapshots, scene_toml, compression):
+    from . import __version__
+
+    f.attrs["format"] = FORMAT
+    f.attrs["format_version"] = FORMAT_VERSION
+    f.attrs["granular_version"] = results.meta.get("granular_version", __version__)
+    f.attrs["writer_version"] = __version__
+    if results.seed is not None:
+        f.attrs["seed"] = int(results.seed)
+    f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    f.attrs["n_samples"] = int(results.n_samples)
+    f.attrs["elapsed"] = float(results.elapsed)
+    f.attrs["gravity"] = float(results.gravity)
+    f.attrs["meta"] = _json(results.meta)
+
+    sc = f.create_group("scene")
+    text = scene_toml if scene_toml is not None else results.scene_toml
+    if text is not None:
+        sc.attrs["toml"] = text
+
+    cg = f.create_group("counters")
+    for k, v in (results.counters or {}).items():
+        cg.attrs[str(k)] = v
+
+    lg = f.create_group("ledger")
+    if results.ledger is not None:
+        led = results.ledger
+        lg.create_dataset("count", data=np.asarray(led.count, dtype=np.int64))
+        lg.create_dataset("energy", data=np.asarray(led.energy, dtype=np.float64))
+        lg.create_dataset("time", data=float(led.time))
+        if led.n_per_species is not None:
+            lg.create_dataset("n_per_species", data=np.asarray(led.n_per_species, dtype=np.int64))
+        lg.attrs["kinds"] = _json(list(led.kinds))
+
+    fg = f.create_group("fields")
+    fg.attrs["grid"] = _json(results.grid.to_dict())
+    fg.attrs["species"] = _json([s.to_dict() for s in results.species])
+    fg.attrs["protocol"] = _json(None if results.protocol is None else results.protocol.to_dict())
+    fg.attrs["restitution_pair"] = _json(None if results.restitution_pair is None
+                                         else np.asarray(results.restitution_pair).tolist())
+    for name, est in results.fields.items():
+        g = fg.create_group(name)
+        mean = np.asarray(est.mean, dtype=np.float64)
+        stderr = np.asarray(est.stderr, dtype=np.float64)
+        if mean.shape != stderr.shape:
+            raise ValueError(f"field {name}: mean {mean.shape} and stderr {stderr.shape} differ")
+        g.create_dataset("mean", data=mean)
+        g.create_dataset("stderr", data=stderr)
+
+    sg = f.create_group("series")
+    for name, arr in (results.series or {}).items():
+        sg.create_dataset(name, data=np.asarray(arr))
+
+    snaps = snapshots if snapshots is not None else results.snapshots
+    if snaps is not None and len(snaps):
+        g = f.create_group("snapshots")
+        T = len(snaps.time)
+        pos = np.asarray(snaps.positions, dtype=np.float32)
+        vel = np.asarray(snaps.velocities, dtype=np.float32)
+        chunks = (1,) + pos.shape[1:] if T else None
+        g.create_dataset("time", data=np.asarray(snaps.time, dtype=np.float64))
+        g.create_dataset("positions", data=pos, chunks=chunks, compression=compression)
+        g.create_dataset("velocities", data=vel, chunks=chunks, compression=compression)
+        g.create_dataset("species", data=np.asarray(snaps.species, dtype=np.int32))
+        g.create_dataset("radii", data=np.asarray(snaps.radii, dtype=np.float64))
+        g.create_dataset("base_height", data=np.asarray(snaps.base_height, dtype=np.float64))
+
+    if checkpoint is not None:
+        _write_tree(f.create_group("checkpoint"), dict(checkpoint))
+
+
+class RunFile:
+    """A run file read back.
+
+    Eager: ``results`` (:class:`Results`, ``snapshots`` left None),
+    ``ledger``, ``counters``, ``seed``, ``scene_toml``, ``granular_version``,
+    ``created``.  Lazy: ``scene`` (rebuilt with ``Scene.from_toml``),
+    ``snapshots`` (all frames), ``snapshot(i)`` (one frame), ``checkpoint``.
+    """
+
+    def __init__(self, path, results, attrs_, has_snapshots, has_checkpoint):
+        self.path = Path(path)
+        self.results = results
+        self.attrs = attrs_
+        self.has_snapshots = has_snapshots
+        self.has_checkpoint = has_checkpoint
+        self._snapshots = None
+        self._checkpoint = None
+        self._scene = None
+
+    def __repr__(self):
+        return (f"RunFile({str(self.path)!r}, n_samples={self.results.n_samples}, "
+                f"species={self.results.names}, snapshots={self.has_snapshots})")
+
+    # eager views
+    ledger = property(lambda self: self.results.ledger)
+    counters = property(lambda self: self.results.counters)
+    seed = property(lambda self: self.results.seed)
+    scene_toml = property(lambda self: self.results.scene_toml)
+    granular_version = property(lambda self: self.attrs.get("granular_version"))
+    created = property(lambda self: self.attrs.get("created"))
+    format_version = property(lambda self: self.attrs.get("format_version"))
+
+    @property
+    def scene(self):
+        if self._scene is None and self.scene_toml is not None:
+            self._scene = scene_from_toml_text(self.scene_toml)
+        return self._scene
+
+    def _open(self):
+        try:
+            return h5py.File(self.path, "r")
+        except OSError as e:
+            raise CorruptFileError(f"{self.path}: cannot be opened any more ({e})") from e
+
+    @property
+    def n_snapshots(self):
+        if not self.has_snapshots:
+            return 0
+        with self._open() as f:
+            return int(f["snapshots/time"].shape[0])
+
+    @property
+    def snapshots(self):
+        """All snapshots as :class:`Snapshots` (None if the file has none)."""
+        if not self.has_snapshots:
+            return None
+        if self._snapshots is None:
+            with self._open() as f:
+                try:
+                    g = f["snapshots"]
+                    self._snapshots = Snapshots(g["time"][()], g["positions"][()], g["velocities"][()],
+                                                g["species"][()], g["radii"][()], g["base_height"][()])
+                except (KeyError, OSError, ValueError) as e:
+                    raise CorruptFileError(f"{self.path}: /snapshots unreadable ({e})") from e
+        return self._snapshots
+
+    def snapshot(self, i):
+        """One frame as a dict (time, positions, velocities, base_height, species, radii)."""
+        if not self.has_snapshots:
+            raise IndexError(f"{self.path} has no snapshots")
+        with self._open() as f:
+            try:
+                g = f["snapshots"]
+                return {"time": float(g["time"][i]), "positions": g["positions"][i],
+                        "velocities": g["velocities"][i], "base_height": float(g["base_height"][i]),
+                        "species": g["species"][()], "radii": g["radii"][()]}
+            except (KeyError, OSError) as e:
+                raise CorruptFileError(f"{self.path}: /snapshots unreadable ({e})") from e
+
+    @property
+    def checkpoint(self):
+        """The stored get_state() dict (None if absent)."""
+        if not self.has_checkpoint:
+            return None
+        if self._checkpoint is None:
+            with self._open() as f:
+                try:
+                    self._checkpoint = _read_tree(f["checkpoint"])
+                except (KeyError, OSError, ValueError) as e:
+                    raise CorruptFileError(f"{self.path}: /checkpoint unreadable ({e})") from e
+        return self._checkpoint
+
+
+def _attr_str(value):
+    return value.decode() if isinstance(value, bytes) else value
+
+
+def read_run(path):
+    """Read a run file; raises CorruptFileError for truncated / corrupt / foreign files."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such run file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise CorruptFileError(f"{path}: not a readable HDF5 file (truncated or corrupt: {e})") from e
+    try:
+        with f:
+            return _read_contents(path, f)
+    except CorruptFileError:
+        raise
+    except (KeyError, OSError, ValueError, TypeError, json.JSONDecodeError, RuntimeError) as e:
+        raise CorruptFileError(f"{path}: corrupt run file ({type(e).__name__}: {e})") from e
+
+
+def _read_contents(path, f):
+    fmt = _attr_str(f.attrs.get("format"))
+    if fmt != FORMAT:
+        raise CorruptFileError(f"{path}: not a granular run file (format attribute is {fmt!r}, "
+                               f"expected {FORMAT!r})")
+    version = int(f.attrs.get("format_version", -1))
+    if version < 1 or version > FORMAT_VERSION:
+        raise CorruptFileError(f"{path}: unsupported format_version {version} "
+                               f"(this granular reads 1..{FORMAT_VERSION})")
+    for group in ("scene", "counters", "ledger", "fields"):
+        if group not in f:
+            raise CorruptFileError(f"{path}: missing group /{group}")
+    attrs_ = {k: _attr_str(v) for k, v in f.attrs.items()}
+    fg = f["fields"]
+    grid = obs.Grid.from_dict(json.loads(_attr_str(fg.attrs["grid"])))
+    species = tuple(SpeciesInfo(str(s["name"]), float(s["diameter"]), float(s["mass"]), int(s["count"]))
+                    for s in json.loads(_attr_str(fg.attrs["species"])))
+    pd = json.loads(_attr_str(fg.attrs.get("protocol", "null")))
+    protocol = None if pd is None else Protocol.from_dict(pd)
+    rp = json.loads(_attr_str(fg.attrs.get("restitution_pair", "null")))
+    fields = {}
+    for name, g in fg.items():
+        if not isinstance(g, h5py.Group) or "mean" not in g or "stderr" not in g:
+            raise CorruptFileError(f"{path}: /fields/{name} lacks mean/stderr")
+        mean, stderr = g["mean"][()], g["stderr"][()]
+        if np.shape(mean) != np.shape(stderr):
+            raise CorruptFileError(f"{path}: /fields/{name} mean {np.shape(mean)} and stderr "
+                                   f"{np.shape(stderr)} differ")
+        fields[name] = obs.Estimate(np.asarray(mean), np.asarray(stderr))
+    S = len(species)
+    for name, est in fields.items():
+        if name in ("eta_rz", "n_rz") and est.mean.shape != (S,) + grid.shape:
+            raise CorruptFileError(f"{path}: /fields/{name} has shape {est.mean.shape}, expected "
+                                   f"{(S,) + grid.shape} for the stored grid and species")
+    lg = f["ledger"]
+    ledger = None
+    if "count" in lg:
+        nps = lg["n_per_species"][()] if "n_per_species" in lg else None
+        ledger = obs.LedgerData(lg["count"][()], lg["energy"][()], float(lg["time"][()]), nps)
+    counters = {}
+    for k, v in f["counters"].attrs.items():
+        counters[k] = v.item() if isinstance(v, np.generic) else _attr_str(v)
+    toml = f["scene"].attrs.get("toml")
+    series = {k: v[()] for k, v in f["series"].items()} if "series" in f else {}
+    meta = json.loads(attrs_.get("meta", "{}"))
+    results = Results(
+        grid=grid, species=species, fields=fields, n_samples=int(attrs_.get("n_samples", 0)),
+        elapsed=float(attrs_.get("elapsed", float("nan"))), gravity=float(attrs_.get("gravity", 9.81)),
+        restitution_pair=None if rp is None else np.asarray(rp, dtype=float), ledger=ledger,
+        counters=counters, protocol=protocol, scene_toml=None if toml is None else _attr_str(toml),
+        seed=None if "seed" not in attrs_ else int(attrs_["seed"]), series=series, snapshots=None,
+        meta=meta)
+    has_snap = "snapshots" in f
+    if has_snap:
+        g = f["snapshots"]
+        for key in ("time", "positions", "velocities", "species", "radii", "base_height"):
+            if key not in g:
+                raise CorruptFileError(f"{path}: /snapshots lacks {key}")
+    return RunFile(path, results, attrs_, has_snap, "checkpoint" in f)

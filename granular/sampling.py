@@ -1,0 +1,728 @@
+"""The paper's sampling protocol and the :class:`Results` of a sampled run.
+
+Krouskop & Talbot (Sec. II): equilibrate ~5000 collisions per particle, then
+collect data over 2.4e4 collisions per particle at intervals of ~10
+collisions per particle.  :class:`Protocol` holds these three numbers, each in
+collisions per particle (``unit="collisions"``) or simulated seconds
+(``unit="seconds"``, or per item with ``equilibrate_time`` etc.).
+
+:func:`sample_run` drives a ``granular.Simulation`` through the protocol and
+returns :class:`Results`: sampled fields (means and standard errors), the
+ledger of the sampling phase, counters, scene, seed and optional snapshots.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time as _time
+
+import attrs
+import numpy as np
+
+from . import observables as obs
+from .errors import ValidationError
+
+__all__ = ["Protocol", "SpeciesInfo", "Snapshots", "Results", "ProgressInfo",
+           "TqdmProgress", "sample_run", "FIELD_DESCRIPTIONS", "scene_to_toml_text",
+           "scene_from_toml_text", "ToySimulation", "ToyScene", "synthetic_results"]
+
+_UNITS = ("collisions", "seconds")
+
+
+def _opt_positive(name):
+    def check(inst, attr, value):
+        if value is None:
+            return
+        try:
+            ok = math.isfinite(value) and value > 0
+        except TypeError:
+            ok = False
+        if not ok:
+            raise ValidationError(f"Protocol.{name}", value, "must be a positive finite number or None")
+    return check
+
+
+def _nonneg(name):
+    def check(inst, attr, value):
+        try:
+            ok = math.isfinite(value) and value >= 0
+        except TypeError:
+            ok = False
+        if not ok:
+            raise ValidationError(f"Protocol.{name}", value, "must be a finite number >= 0")
+    return check
+
+
+def _unit_check(inst, attr, value):
+    if value not in _UNITS:
+        raise ValidationError("Protocol.unit", value, f"must be one of {_UNITS}")
+
+
+@attrs.frozen
+class Protocol:
+    """Equilibrate, then sample every ``sample_every`` for a total of ``sample``.
+
+    ``equilibrate``, ``sample_every`` and ``sample`` are in ``unit``:
+    "collisions" (collisions per particle, (2 pair + wall + base) / N) or
+    "seconds" (simulated time).  Any of the three may instead be given in
+    seconds with ``equilibrate_time`` / ``sample_every_time`` / ``sample_time``
+    (which take precedence).  The number of samples is
+    ``round(sample / sample_every)`` when both are in the same unit, else
+    samples are taken until the sampling phase has lasted ``sample``.
+    """
+
+    equilibrate: float = attrs.field(default=5000.0, validator=_nonneg("equilibrate"))
+    sample_every: float = attrs.field(default=10.0, validator=_opt_positive("sample_every"))
+    sample: float = attrs.field(default=24000.0, validator=_opt_positive("sample"))
+    unit: str = attrs.field(default="collisions", validator=_unit_check)
+    equilibrate_time: float | None = attrs.field(default=None, validator=_opt_positive("equilibrate_time"))
+    sample_every_time: float | None = attrs.field(default=None, validator=_opt_positive("sample_every_time"))
+    sample_time: float | None = attrs.field(default=None, validator=_opt_positive("sample_time"))
+
+    def phase(self, name):
+        """(amount, unit) of "equilibrate", "sample_every" or "sample"."""
+        if name not in ("equilibrate", "sample_every", "sample"):
+            raise ValidationError("phase", name, "one of equilibrate, sample_every, sample")
+        t = getattr(self, name + "_time")
+        if t is not None:
+            return float(t), "seconds"
+        return float(getattr(self, name)), self.unit
+
+    @property
+    def n_samples(self):
+        """Number of samples if fixed in advance (same units), else None."""
+        (s, us), (e, ue) = self.phase("sample"), self.phase("sample_every")
+        if us != ue:
+            return None
+        return max(1, int(round(s / e)))
+
+    def to_dict(self):
+        return attrs.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d):
+        return cls(**{k: d[k] for k in d if k in attrs.fields_dict(cls)})
+
+
+@attrs.frozen
+class SpeciesInfo:
+    name: str
+    diameter: float
+    mass: float
+    count: int
+
+    def to_dict(self):
+        return attrs.asdict(self)
+
+
+@attrs.define(eq=False)
+class Snapshots:
+    """Configurations taken during sampling: time (T,), positions/velocities
+    (T, N, 3) float32, species (N,) int32, radii (N,), base_height (T,)."""
+
+    time: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    species: np.ndarray
+    radii: np.ndarray
+    base_height: np.ndarray
+
+    def __len__(self):
+        return len(self.time)
+
+
+FIELD_DESCRIPTIONS = {
+    "eta_rz": "(S, r_bins, z_bins) packing fraction per species (Eq. 5), annulus bins",
+    "eta_z": "(S, z_bins) packing fraction per layer over the whole cross-section",
+    "n_rz": "(S, r_bins, z_bins) mean number of particles per bin per sample",
+    "n_z": "(S, z_bins) mean number of particles per layer per sample",
+    "T_rz": "(S, 4, r_bins, z_bins) T_x, T_y, T_z, T (Eq. 6) per bin [J]",
+    "T_z": "(S, 4, z_bins) T_x, T_y, T_z, T per layer (radial average) [J]",
+    "T": "(S, 4) T_x, T_y, T_z, T over every particle of the species [J]",
+    "velocity": "(S, 3, r_bins, z_bins) mean velocity (grid components) [m/s]",
+    "T_fluct_rz": "(S, 4, r_bins, z_bins) temperatures about the local mean flow [J]",
+    "T_fluct_z": "(S, 4, z_bins) fluctuation temperatures per layer [J]",
+    "psi": "(S+1, r_bins, z_bins) stream function at (r_{k+1}, z_j); last row = mixture [kg/s/2pi]",
+    "rate": "(5, S, S) collisions per second per particle of a with b, by kind (Table I)",
+    "mean_energy": "(5, S, S) <Delta E_a>_b per collision, by kind (Figs. 7, 10) [J]",
+    "power": "(5, S, S) energy change per particle of a per second, by kind [W]",
+}
+
+
+@attrs.define(eq=False)
+class Results:
+    """Everything a sampled run produced.
+
+    ``fields`` maps names (see ``FIELD_DESCRIPTIONS``) to
+    :class:`granular.observables.Estimate` (mean, stderr).  ``series`` holds
+    per-sample time series (``time``, ``T`` (n, S) global temperatures).
+    ``ledger`` is a :class:`granular.observables.LedgerData` covering the
+    sampling phase only.  Read fields with ``results["eta_z"].mean`` or
+    ``results.mean("eta_z")``.
+    """
+
+    grid: obs.Grid
+    species: tuple
+    fields: dict
+    n_samples: int
+    elapsed: float
+    gravity: float = 9.81
+    restitution_pair: np.ndarray | None = None
+    ledger: obs.LedgerData | None = None
+    counters: dict = attrs.Factory(dict)
+    protocol: Protocol | None = None
+    scene_toml: str | None = None
+    seed: int | None = None
+    series: dict = attrs.Factory(dict)
+    snapshots: Snapshots | None = None
+    meta: dict = attrs.Factory(dict)
+
+    # access -------------------------------------------------------------
+    def __getitem__(self, name):
+        try:
+            return self.fields[name]
+        except KeyError:
+            raise KeyError(f"no field {name!r} in these results (have: {sorted(self.fields)})") from None
+
+    def __contains__(self, name):
+        return name in self.fields
+
+    def mean(self, name):
+        return self[name].mean
+
+    def stderr(self, name):
+        return self[name].stderr
+
+    @property
+    def n_species(self):
+        return len(self.species)
+
+    @property
+    def masses(self):
+        return np.array([s.mass for s in self.species])
+
+    @property
+    def diameters(self):
+        return np.array([s.diameter for s in self.species])
+
+    @property
+    def counts(self):
+        return np.array([s.count for s in self.species])
+
+    @property
+    def names(self):
+        return [s.name for s in self.species]
+
+    @property
+    def scene(self):
+        """The :class:`granular.Scene` rebuilt from the stored TOML (needs granular.scene)."""
+        if self.scene_toml is None:
+            return None
+        return scene_from_toml_text(self.scene_toml)
+
+    # derived observables ------------------------------------------------
+    @property
+    def temperatures(self):
+        """(S,) overall T_a (Eq. 6b) over every particle of each species."""
+        return self.mean("T")[:, 3]
+
+    def total_counts_z(self):
+        """(S, z_bins) particles per layer summed over all samples."""
+        return self.mean("n_z") * self.n_samples
+
+    def eq9(self, species, **window):
+        """Eq. 9 fit of ln eta_a(z) (see :func:`granular.observables.eq9_fit`)."""
+        g = self.grid
+        return obs.eq9_fit(g.z_centres, self.mean("eta_z")[species], self.species[species].mass,
+                           self.gravity, counts=self.total_counts_z()[species],
+                           eta_stderr=self.stderr("eta_z")[species], **window)
+
+    def restitution(self, a, b):
+        if self.restitution_pair is None:
+            raise ValidationError("restitution_pair", None, "the pair restitution is unknown for this run")
+        return float(np.asarray(self.restitution_pair)[a][b])
+
+    def eq7(self, a, b, T=None):
+        """Eq. 7 <Delta E_a>_b with the measured overall temperatures (or T)."""
+        T = self.temperatures if T is None else np.asarray(T)
+        m = self.masses
+        return obs.eq7_energy_change(T[a], T[b], m[a], m[b], self.restitution(a, b))
+
+    def eq8(self, a, b, T=None):
+        T = self.temperatures if T is None else np.asarray(T)
+        m = self.masses
+        return obs.eq8_total_energy_change(T[a], T[b], m[a], m[b], self.restitution(a, b))
+
+    def roll_centre(self, species=None):
+        """Roll centre of a species (None = the mixture) from the stored psi."""
+        psi = self.mean("psi")
+        return obs.roll_centre(psi[self.n_species if species is None else species], self.grid)
+
+    def table_i(self):
+        """Per species dict of Table I rates (intra, inter, wall, base, ...) with stderr."""
+        rates = obs.table_i_rates(self.mean("rate"))
+        errs = obs.table_i_rates(np.nan_to_num(self.stderr("rate")) ** 2)
+        for r, e in zip(rates, errs):
+            for k in list(r):
+                r[k + "_stderr"] = math.sqrt(e[k])
+        return rates
+
+    def energy_change(self, kind, a, b=None):
+        """(mean, stderr) of <Delta E_a>_b for a kind (b None: a boundary kind, b = a)."""
+        b = a if b is None else b
+        return (float(self.mean("mean_energy")[kind, a, b]),
+                float(self.stderr("mean_energy")[kind, a, b]))
+
+
+# --------------------------------------------------------------------------
+# scene <-> TOML text (Scene.to_toml / from_toml work on paths)
+# --------------------------------------------------------------------------
+
+def scene_to_toml_text(scene):
+    """TOML text of a scene, via ``Scene.to_toml(path)``."""
+    fd, tmp = tempfile.mkstemp(suffix=".toml")
+    os.close(fd)
+    try:
+        scene.to_toml(tmp)
+        with open(tmp, encoding="utf-8") as fh:
+            return fh.read()
+    finally:
+        os.unlink(tmp)
+
+
+def scene_from_toml_text(text):
+    """A Scene from TOML text, via ``Scene.from_toml(path)``."""
+    from .scene import Scene
+
+    fd, tmp = tempfile.mkstemp(suffix=".toml")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        return Scene.from_toml(tmp)
+    finally:
+        os.unlink(tmp)
+
+
+# --------------------------------------------------------------------------
+# progress
+# --------------------------------------------------------------------------
+
+@attrs.frozen
+class ProgressInfo:
+    """Passed to a progress callback after every step of :func:`sample_run`."""
+
+    phase: str          # "equilibrate" or "sample"
+    done: float         # progress of the phase, in `unit`
+    total: float
+    unit: str           # "collisions" (per particle) or "seconds"
+    sim_time: float
+    events: int
+    wall_seconds: float
+    n_samples: int
+
+
+class TqdmProgress:
+    """A tqdm bar per phase showing simulated time, events/s and the ETA."""
+
+    def __init__(self, **tqdm_kwargs):
+        self._bar = None
+        self._phase = None
+        self._kw = tqdm_kwargs
+        self._last_events = None
+        self._last_wall = None
+
+    def __call__(self, info):
+        from tqdm.auto import tqdm
+
+        if info.phase != self._phase:
+            self.close()
+            unit = "coll/particle" if info.unit == "collisions" else "s (sim)"
+            self._bar = tqdm(total=info.total, desc=info.phase, unit=unit, **self._kw)
+            self._phase = info.phase
+            self._last_events, self._last_wall = info.events, info.wall_seconds
+        rate = 0.0
+        dw = info.wall_seconds - (self._last_wall or 0.0)
+        if dw > 0 and self._last_events is not None:
+            rate = (info.events - self._last_events) / dw
+        self._last_events, self._last_wall = info.events, info.wall_seconds
+        self._bar.n = min(info.done, info.total)
+        self._bar.set_postfix_str(f"t={info.sim_time:.4g} s, {rate:.3g} events/s", refresh=False)
+        self._bar.refresh()
+
+    def close(self):
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+# --------------------------------------------------------------------------
+# the driver
+# --------------------------------------------------------------------------
+
+def _cpp(sim):
+    return float(sim.collisions_per_particle)
+
+
+def _advance(sim, amount, unit):
+    """One sim.run() call advancing by ``amount`` of ``unit`` (a duration)."""
+    if unit == "collisions":
+        sim.run(collisions_per_particle=float(amount))
+    else:
+        sim.run(time=float(amount))
+
+
+def _measure(sim, unit):
+    return _cpp(sim) if unit == "collisions" else float(sim.time)
+
+
+def _events(sim):
+    try:
+        return int(sim.counters.get("events", 0))
+    except Exception:  # noqa: BLE001 - counters are optional for progress
+        return 0
+
+
+def _species_info(sim, scene):
+    sp = np.asarray(sim.species, dtype=np.int64)
+    radii = np.asarray(sim.radii, dtype=float)
+    masses = np.asarray(sim.masses, dtype=float)
+    S = int(scene.n_species) if scene is not None else int(sp.max()) + 1
+    out = []
+    for a in range(S):
+        idx = np.nonzero(sp == a)[0]
+        name = str(scene.species[a].name) if scene is not None else str(a + 1)
+        if len(idx):
+            out.append(SpeciesInfo(name, float(2 * radii[idx[0]]), float(masses[idx[0]]), int(len(idx))))
+        else:
+            s = scene.species[a]
+            out.append(SpeciesInfo(name, float(s.diameter), float(s.mass), 0))
+    return tuple(out)
+
+
+def _ledger_arrays(sim):
+    led = sim.ledger
+    return np.array(led.count, dtype=float), np.array(led.energy, dtype=float)
+
+
+def _numeric_counters(sim):
+    out = {}
+    try:
+        items = dict(sim.counters).items()
+    except Exception:  # noqa: BLE001
+        return out
+    for k, v in items:
+        if isinstance(v, (bool, np.bool_)):
+            out[k] = int(v)
+        elif isinstance(v, (int, np.integer)):
+            out[k] = int(v)
+        elif isinstance(v, (float, np.floating)):
+            out[k] = float(v)
+    return out
+
+
+def sample_run(sim, protocol=None, grid=None, progress=None, snapshot_every=None, scene=None,
+               max_blocks=128):
+    """Run the protocol on ``sim`` and return :class:`Results`.
+
+    ``sim``: a ``granular.Simulation`` (or anything with its documented API:
+    run(collisions_per_particle=/time=) advancing by a duration, time,
+    positions, velocities, species, radii, masses, base_height, ledger,
+    counters, collisions_per_particle).  ``grid`` defaults to
+    ``Grid.from_scene(scene)``; ``scene`` defaults to ``sim.scene``.
+    ``progress``: None, True (tqdm bars) or a callable receiving
+    :class:`ProgressInfo`.  ``snapshot_every``: store a snapshot every this
+    much sampling (in the unit of ``sample_every``), rounded to a whole number
+    of samples; None = no snapshots.
+
+    The ledger is copied when sampling starts and subtracted at the end, so
+    ``Results.ledger`` covers the sampling phase only; its increments over
+    each sampling interval also feed the block-averaged rates.
+    """
+    protocol = Protocol() if protocol is None else protocol
+    scene = getattr(sim, "scene", None) if scene is None else scene
+    if grid is None:
+        if scene is None:
+            raise ValidationError("grid", None, "give a Grid (the simulation has no .scene to fit one)")
+        grid = obs.Grid.from_scene(scene)
+    own_bar = None
+    if progress is True:
+        progress = own_bar = TqdmProgress()
+    species = _species_info(sim, scene)
+    S = len(species)
+    wall0 = _time.perf_counter()
+
+    def report(phase, done, total, unit, n):
+        if progress is not None:
+            progress(ProgressInfo(phase, float(done), float(total), unit, float(sim.time), _events(sim),
+                                  _time.perf_counter() - wall0, n))
+
+    try:
+        # equilibration, in chunks so that progress can be shown
+        eq_amount, eq_unit = protocol.phase("equilibrate")
+        every, every_unit = protocol.phase("sample_every")
+        if eq_amount > 0:
+            chunk = max(every, eq_amount / 100.0) if eq_unit == every_unit else eq_amount / 100.0
+            k = max(1, int(math.ceil(eq_amount / chunk - 1e-9)))
+            report("equilibrate", 0.0, eq_amount, eq_unit, 0)
+            for i in range(k):
+                _advance(sim, eq_amount / k, eq_unit)
+                report("equilibrate", eq_amount * (i + 1) / k, eq_amount, eq_unit, 0)
+
+        # sampling
+        total, total_unit = protocol.phase("sample")
+        n_fixed = protocol.n_samples
+        species_idx = np.asarray(sim.species, dtype=np.int64)
+        pf = obs.PackingFraction(grid, [s.diameter for s in species], max_blocks)
+        temp = obs.Temperature(grid, [s.mass for s in species], max_blocks)
+        flow = obs.FlowField(grid, [s.mass for s in species], max_blocks)
+        coll = obs.CollisionStatistics([max(s.count, 1) for s in species])
+        led0 = sim.ledger.copy()
+        prev_count, prev_energy = _ledger_arrays(sim)
+        t0 = float(sim.time)
+        m0 = _measure(sim, total_unit)
+        prev_t = t0
+        snap_stride = None
+        if snapshot_every is not None:
+            snap_stride = max(1, int(round(float(snapshot_every) / every)))
+        snaps = {"time": [], "positions": [], "velocities": [], "base_height": []}
+        series_t, series_T = [], []
+        masses_of = np.asarray(sim.masses, dtype=float)
+        n = 0
+        report("sample", 0.0, total, total_unit, 0)
+        while True:
+            if n_fixed is not None and n >= n_fixed:
+                break
+            if n_fixed is None and _measure(sim, total_unit) - m0 >= total * (1 - 1e-12):
+                break
+            _advance(sim, every, every_unit)
+            n += 1
+            pos = np.asarray(sim.positions)
+            vel = np.asarray(sim.velocities)
+            pf.accumulate(pos, species_idx)
+            temp.accumulate(pos, vel, species_idx)
+            flow.accumulate(pos, vel, species_idx)
+            cnt, en = _ledger_arrays(sim)
+            t_now = float(sim.time)
+            coll.accumulate(cnt - prev_count, en - prev_energy, t_now - prev_t)
+            prev_count, prev_energy, prev_t = cnt, en, t_now
+            ke = np.bincount(species_idx, weights=masses_of * (vel ** 2).sum(axis=1), minlength=S)
+            series_t.append(t_now)
+            series_T.append(ke / np.maximum(np.bincount(species_idx, minlength=S), 1) / 3.0)
+            if snap_stride is not None and n % snap_stride == 0:
+                snaps["time"].append(t_now)
+                snaps["positions"].append(pos.astype(np.float32))
+                snaps["velocities"].append(vel.astype(np.float32))
+                snaps["base_height"].append(float(getattr(sim, "base_height", 0.0)))
+            done = n * every if n_fixed is not None and every_unit == total_unit \
+                else _measure(sim, total_unit) - m0
+            report("sample", min(done, total), total, total_unit, n)
+    finally:
+        if own_bar is not None:
+            own_bar.close()
+
+    elapsed = float(sim.time) - t0
+    try:
+        delta = sim.ledger - led0
+        ledger = obs.LedgerData(delta.count, delta.energy, getattr(delta, "time", elapsed),
+                                [s.count for s in species])
+    except TypeError:
+        cnt, en = _ledger_arrays(sim)
+        ledger = obs.LedgerData(cnt - np.asarray(led0.count), en - np.asarray(led0.energy), elapsed,
+                                [s.count for s in species])
+    ledger.time = elapsed  # the sampling phase, whatever the engine's bookkeeping
+    fields = {}
+    for acc in (pf, temp, flow, coll):
+        fields.update(acc.estimates())
+    snapshots = None
+    if snap_stride is not None and snaps["time"]:
+        snapshots = Snapshots(np.array(snaps["time"]), np.stack(snaps["positions"]),
+                              np.stack(snaps["velocities"]), species_idx.astype(np.int32),
+                              np.asarray(sim.radii, dtype=float), np.array(snaps["base_height"]))
+    gravity, pair, seed, toml_text = 9.81, None, None, None
+    if scene is not None:
+        gvec = np.asarray(getattr(scene, "gravity", (0, 0, -9.81)), dtype=float)
+        gravity = float(-gvec[2]) if gvec[2] != 0 else float(np.linalg.norm(gvec))
+        rest = getattr(scene, "restitution", None)
+        if rest is not None and getattr(rest, "pair", None) is not None:
+            pair = np.asarray(rest.pair, dtype=float)
+        seed = getattr(getattr(scene, "initial", None), "seed", None)
+        try:
+            toml_text = scene_to_toml_text(scene)
+        except Exception:  # noqa: BLE001 - a scene that cannot be written still gives results
+            toml_text = None
+    from . import __version__
+
+    return Results(
+        grid=grid, species=species, fields=fields, n_samples=n, elapsed=elapsed, gravity=gravity,
+        restitution_pair=pair, ledger=ledger, counters=_numeric_counters(sim), protocol=protocol,
+        scene_toml=toml_text, seed=None if seed is None else int(seed),
+        series={"time": np.array(series_t), "T": np.array(series_T).reshape(-1, S)},
+        snapshots=snapshots,
+        meta={"granular_version": __version__, "wall_seconds": _time.perf_counter() - wall0,
+              "collisions_per_particle": _cpp(sim)},
+    )
+
+
+# --------------------------------------------------------------------------
+# a toy stand-in for granular.Simulation (tests, demos, report generators)
+# --------------------------------------------------------------------------
+
+@attrs.frozen
+class _ToySpecies:
+    name: str
+    diameter: float
+    mass: float
+    count: int
+
+
+@attrs.frozen
+class _ToyRestitution:
+    pair: tuple
+
+
+@attrs.frozen
+class _ToyInitial:
+    seed: int
+
+
+@attrs.frozen
+class _ToyContainer:
+    radius: float
+
+
+@attrs.define
+class ToyScene:
+    """Just enough of a Scene for :func:`sample_run` (not a granular.Scene)."""
+
+    species: tuple
+    container: _ToyContainer
+    restitution: _ToyRestitution
+    initial: _ToyInitial
+    gravity: tuple = (0.0, 0.0, -9.81)
+    base: object = None
+
+    @property
+    def n_species(self):
+        return len(self.species)
+
+    def to_toml(self, path):
+        import tomli_w
+
+        d = {"toy": True,
+             "species": [attrs.asdict(s) for s in self.species],
+             "container": {"radius": self.container.radius},
+             "gravity": list(self.gravity), "seed": self.initial.seed}
+        with open(path, "wb") as fh:
+            tomli_w.dump(d, fh)
+
+
+class ToySimulation:
+    """A cheap stand-in with the documented Simulation API (no dynamics).
+
+    Every ``run()`` draws a fresh, independent configuration: per species a
+    barometric profile ``eta ~ exp(-m g z / T_a)`` above z = 0, uniform over
+    the cross-section of a cylinder of radius ``radius``, Maxwellian
+    velocities of temperature ``T_a`` plus a toroidal mean flow of amplitude
+    ``flow`` (rising in the centre, falling at the wall), and Poisson ledger
+    increments at the given per-particle ``rates`` (5, S, S) with energy
+    ``energies`` (5, S, S) per collision.  Time advances by
+    collisions_per_particle / (total collision rate per particle).
+    """
+
+    def __init__(self, n=(300, 200), diameters=(5e-3, 4e-3), masses=(1e-3, 5e-4),
+                 temperatures=(2e-5, 1e-5), radius=0.04, flow=0.05, roll_height=0.02,
+                 rates=None, energies=None, seed=0, g=9.81, c=0.91):
+        self.rng = np.random.default_rng(seed)
+        self.n = np.asarray(n, dtype=np.int64)
+        S = len(self.n)
+        self.T_species = np.asarray(temperatures, dtype=float)
+        self.radius = float(radius)
+        self.flow = float(flow)
+        self.roll_height = float(roll_height)
+        self.g = float(g)
+        self.species = np.repeat(np.arange(S), self.n).astype(np.int32)
+        self.radii = np.repeat(np.asarray(diameters, dtype=float) / 2, self.n)
+        self.masses = np.repeat(np.asarray(masses, dtype=float), self.n)
+        if rates is None:
+            rates = np.zeros((5, S, S))
+            rates[obs.PAIR] = 50.0
+            rates[obs.WALL] = np.diag(np.full(S, 10.0))
+            rates[obs.BASE] = np.diag(np.full(S, 20.0))
+        if energies is None:
+            energies = np.zeros((5, S, S))
+            energies[obs.PAIR] = -1e-6
+            energies[obs.WALL] = np.diag(np.full(S, -2e-6))
+            energies[obs.BASE] = np.diag(np.full(S, 5e-6))
+        self.rates = np.asarray(rates, dtype=float)
+        self.energies = np.asarray(energies, dtype=float)
+        self.coll_rate = float((self.rates[obs.PAIR].sum(axis=1) * self.n).sum()
+                               + (self.rates[obs.WALL].sum(axis=1) * self.n).sum()
+                               + (self.rates[obs.BASE].sum(axis=1) * self.n).sum()) / self.n.sum()
+        self.time = 0.0
+        self.collisions_per_particle = 0.0
+        self.base_height = 0.0
+        self.base_velocity = 0.0
+        self._ledger = obs.LedgerData(np.zeros((5, S, S), np.int64), np.zeros((5, S, S)), 0.0, self.n)
+        self._events = 0
+        self.scene = ToyScene(
+            tuple(_ToySpecies(str(a + 1), float(diameters[a]), float(masses[a]), int(self.n[a]))
+                  for a in range(S)),
+            _ToyContainer(self.radius), _ToyRestitution(tuple(tuple([c] * S) for _ in range(S))),
+            _ToyInitial(seed), (0.0, 0.0, -self.g))
+        self._draw()
+
+    # API ---------------------------------------------------------------
+    @property
+    def ledger(self):
+        return self._ledger.copy()
+
+    @property
+    def counters(self):
+        return {"events": self._events, "collisions": int(self._ledger.count.sum()),
+                "wall_seconds": 0.0}
+
+    def run(self, events=None, time=None, collisions_per_particle=None):
+        if time is None and collisions_per_particle is None and events is None:
+            raise ValidationError("run", None, "give at least one limit")
+        dt = float(time) if time is not None else \
+            float(collisions_per_particle or 0.0) / self.coll_rate if collisions_per_particle is not None \
+            else float(events) / (self.coll_rate * self.n.sum())
+        self.time += dt
+        self.collisions_per_particle += dt * self.coll_rate
+        lam = self.rates * self.n[None, :, None] * dt
+        cnt = self.rng.poisson(lam)
+        self._ledger = obs.LedgerData(self._ledger.count + cnt,
+                                      self._ledger.energy + cnt * self.energies,
+                                      self._ledger.time + dt, self.n)
+        self._events += int(cnt.sum())
+        self._draw()
+
+    def _draw(self):
+        N = len(self.species)
+        m = self.masses
+        T = self.T_species[self.species]
+        r = self.radius * np.sqrt(self.rng.random(N))
+        th = 2 * np.pi * self.rng.random(N)
+        z = self.rng.exponential(T / (m * self.g))
+        self.positions = np.stack([r * np.cos(th), r * np.sin(th), z], axis=1)
+        v = self.rng.normal(size=(N, 3)) * np.sqrt(T / m)[:, None]
+        R, H = self.radius, self.roll_height
+        s = np.clip(r / R, 0, 1)
+        shape_z = np.sin(np.pi * np.clip(z / (2 * H), 0, 1))
+        uz = 2 * self.flow * shape_z * (1 - s) * (1 - 2 * s)
+        ur = -self.flow * (np.pi * R / (2 * H)) * s * (1 - s) ** 2 \
+            * np.cos(np.pi * np.clip(z / (2 * H), 0, 1)) * (z < 2 * H)
+        v[:, 0] += ur * np.cos(th)
+        v[:, 1] += ur * np.sin(th)
+        v[:, 2] += uz
+        self.velocities = v
+
+
+def synthetic_results(n_samples=200, seed=0, snapshot_every=None, **toy_kwargs):
+    """Results of :func:`sample_run` on a :class:`ToySimulation` (for tests and demos)."""
+    sim = ToySimulation(seed=seed, **toy_kwargs)
+    grid = obs.Grid(sim.radius, r_bins=12, z_max=0.03, z_bins=30)
+    proto = Protocol(equilibrate=10, sample_every=10, sample=10 * n_samples)
+    return sample_run(sim, proto, grid, snapshot_every=snapshot_every)
