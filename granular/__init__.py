@@ -30,7 +30,7 @@ _LAZY = {
     "Boundary": "boundaries", "CylinderWall": "boundaries", "SawtoothBase": "boundaries",
     "SinusoidalBase": "boundaries", "PlaneWall": "boundaries",
     "CollisionRule": "rules", "ConstantRestitution": "rules",
-    "ViscoelasticRestitution": "rules", "TCModel": "rules",
+    "ViscoelasticRestitution": "rules", "TCModel": "rules", "ElasticBelow": "rules",
 }
 
 

@@ -4,7 +4,7 @@ Every error the package raises on purpose derives from :class:`GranularError`,
 so a caller can catch them all with one ``except`` clause.
 """
 
-__all__ = ["GranularError", "ValidationError", "CollapseError", "CorruptFileError"]
+__all__ = ["GranularError", "ValidationError", "CollapseError", "CorruptFileError", "PythonPathWarning"]
 
 
 class GranularError(Exception):
@@ -42,3 +42,8 @@ class CollapseError(GranularError, RuntimeError):
 
 class CorruptFileError(GranularError, OSError):
     """A run or checkpoint file is truncated, corrupt or not a granular file."""
+
+
+class PythonPathWarning(UserWarning):
+    """A plain-Python Boundary or CollisionRule was attached: it works on the
+    same event loop, through the generic (slower) path."""

@@ -1,0 +1,384 @@
+"""Simulation: a Scene on the compiled event loop.
+
+``Simulation(scene)`` turns the validated, frozen scene into the loop's C
+arrays once (HOOMD's "attach"): the boundaries of the container and base, the
+collision rule, the cell grid.  Plain-Python Boundary or CollisionRule
+subclasses are detected here and routed through the generic path (one
+:class:`~granular.errors.PythonPathWarning`); compiled ones run at full speed.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time as _time
+import warnings
+from collections import Counter
+
+import attrs
+import numpy as np
+
+from .errors import CollapseError, PythonPathWarning, ValidationError
+from .ledger import KINDS, Ledger
+from .scene import Box, Cylinder, SawtoothDrive, Scene, SinusoidalDrive, StaticBase
+
+__all__ = ["Simulation", "RunStats"]
+
+#: events per call into the compiled loop: between calls Python handles
+#: signals (Ctrl-C, SIGTERM), progress callbacks and checkpoints
+CHUNK_EVENTS = 200_000
+#: cap on the number of cells of the grid
+MAX_CELLS = 4_000_000
+
+
+@attrs.frozen
+class RunStats:
+    """What one call of :meth:`Simulation.run` did (``collisions``: pair,
+    wall and base impacts, a pair collision counted once)."""
+
+    events: int
+    collisions: int
+    simulated_time: float
+    wall_seconds: float
+
+    @property
+    def events_per_s(self) -> float:
+        return self.events / self.wall_seconds if self.wall_seconds > 0 else float("nan")
+
+    @property
+    def collisions_per_s(self) -> float:
+        return self.collisions / self.wall_seconds if self.wall_seconds > 0 else float("nan")
+
+
+def _build_boundaries(scene: Scene) -> list:
+    """The compiled boundaries of the scene's container and base, then the
+    user's extra boundaries (copied, so a scene can be run many times)."""
+    from .boundaries import CylinderWall, PlaneWall, SawtoothBase, SinusoidalBase
+
+    out = []
+    c = scene.container
+    if isinstance(c, Cylinder):
+        out.append(CylinderWall(c.radius))
+    else:
+        for ax in range(3):
+            if c.periodic[ax]:
+                continue
+            e = np.zeros(3)
+            e[ax] = 1.0
+            if not (ax == 2 and scene.base is not None):
+                out.append(PlaneWall(np.zeros(3), e, "wall"))
+            top = np.zeros(3)
+            top[ax] = c.lengths[ax]
+            out.append(PlaneWall(top, -e, "wall"))
+    b = scene.base
+    if isinstance(b, SawtoothDrive):
+        out.append(SawtoothBase(b.amplitude, b.frequency, b.phase))
+    elif isinstance(b, SinusoidalDrive):
+        out.append(SinusoidalBase(b.amplitude, b.frequency, b.phase, b.tolerance))
+    elif isinstance(b, StaticBase):
+        out.append(PlaneWall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), "base"))
+    out.extend(copy.copy(x) for x in scene.boundaries)
+    return out
+
+
+def _grid(scene: Scene, positions: np.ndarray):
+    """Cell grid (lower corner, cell size, cells per axis, periodic, box):
+    cells no smaller than the largest diameter; for a cylinder the z range
+    runs from the base's lowest point up to well above the fill, the top layer
+    holding everything above."""
+    d = scene.max_diameter
+    c = scene.container
+    if isinstance(c, Cylinder):
+        R = c.radius
+        n_xy = max(1, int(math.floor(2 * R / d)))
+        size_xy = 2 * R / n_xy
+        z_lo = -scene.base.amplitude if isinstance(scene.base, (SawtoothDrive, SinusoidalDrive)) else 0.0
+        if scene.base is None:
+            z_lo = float(positions[:, 2].min()) - d if len(positions) else 0.0
+        z_hi = max(2.0 * scene.fill_height(), float(positions[:, 2].max()) + d, z_lo + 40 * d)
+        n_z = max(1, int(math.ceil((z_hi - z_lo) / d)))
+        n_z = min(n_z, max(1, MAX_CELLS // (n_xy * n_xy)))
+        lo = (-R, -R, z_lo)
+        size = (size_xy, size_xy, d)
+        n = (n_xy, n_xy, n_z)
+        return lo, size, n, (False, False, False), (2 * R, 2 * R, 0.0)
+    L = c.lengths
+    n = [max(1, int(math.floor(L[k] / d))) for k in range(3)]
+    while n[0] * n[1] * n[2] > MAX_CELLS:
+        k = int(np.argmax(n))
+        n[k] = max(3 if c.periodic[k] else 1, n[k] // 2)
+    size = tuple(L[k] / n[k] for k in range(3))
+    z_lo = 0.0
+    if isinstance(scene.base, (SawtoothDrive, SinusoidalDrive)):
+        z_lo = -scene.base.amplitude
+        size = (size[0], size[1], (L[2] - z_lo) / n[2])
+    return (0.0, 0.0, z_lo), size, tuple(n), tuple(c.periodic), tuple(L)
+
+
+class Simulation:
+    """Event-driven simulation of a :class:`~granular.scene.Scene`.
+
+    >>> sim = Simulation(scene)                               # doctest: +SKIP
+    >>> sim.run(collisions_per_particle=100)                  # doctest: +SKIP
+    >>> sim.positions, sim.velocities, sim.ledger             # doctest: +SKIP
+
+    ``collisions`` are pair, wall and base impacts; per particle they count
+    the impacts each particle takes part in, ``(2 pair + wall + base) / N``.
+    """
+
+    def __init__(self, scene: Scene, *, _state: dict | None = None):
+        from granular_ext._loop import Engine
+
+        from .rules import ConstantRestitution, overrides_in_python
+
+        if not isinstance(scene, Scene):
+            raise ValidationError("scene", type(scene).__name__, "a granular.Scene")
+        self.scene = scene
+        if _state is not None:
+            P = np.asarray(_state["P"])
+            positions, velocities = P[:, 0:3], P[:, 3:6]
+        else:
+            positions, velocities = scene.initial_state()
+        self.species = scene.species_of.astype(np.int32)
+        self.radii = scene.radii
+        self.masses = scene.masses
+        self.n_species = scene.n_species
+        self.counts = scene.counts
+        g = np.asarray(scene.gravity, dtype=float)
+        self.gravity = g
+
+        self.boundaries = _build_boundaries(scene)
+        bpython = []
+        for b in self.boundaries:
+            b.attach(g)
+            slow = overrides_in_python(b, ("predict", "contact"))
+            bpython.append(slow)
+            if slow:
+                warnings.warn(f"{type(b).__name__} is a plain-Python Boundary: it runs on the event "
+                              "loop through the generic path (slower; write it in Cython against "
+                              "granular_ext/_boundaries.pxd for full speed)", PythonPathWarning,
+                              stacklevel=2)
+        r = scene.restitution
+        rule = scene.rule if scene.rule is not None else ConstantRestitution(r.pair, r.wall, r.base)
+        rule = copy.copy(rule)
+        rule.attach(scene.n_particles, scene.n_species)
+        rule_py = overrides_in_python(rule, ("restitution",))
+        if rule_py:
+            warnings.warn(f"{type(rule).__name__} is a plain-Python CollisionRule: it runs on the "
+                          "event loop through the generic path (slower; write it in Cython against "
+                          "granular_ext/_rules.pxd for full speed)", PythonPathWarning, stacklevel=2)
+        self.rule = rule
+        self.base = next((b for b in self.boundaries if b.kind_name == "base"), None)
+
+        lo, size, n, periodic, box = _grid(scene, positions)
+        self.grid = {"lo": lo, "size": size, "n": n, "periodic": periodic, "box": box}
+        st = scene.stabilisers
+        self._engine = Engine(
+            np.ascontiguousarray(positions, dtype=float), np.ascontiguousarray(velocities, dtype=float),
+            self.radii, self.species, self.masses, g, self.boundaries, rule, rule_py, bpython,
+            lo, size, n, periodic, box,
+            float(st.wall_speed) if st.wall_speed is not None else 0.0,
+            float(st.base_rest_speed) if st.base_rest_speed is not None else 0.0,
+            scene.n_species)
+        self.wall_seconds = 0.0
+        self._ledger_origin = None
+        if _state is not None:
+            self._engine.set_state({k: v for k, v in _state.items() if k not in ("rule", "wall_seconds")})
+            if "rule" in _state and hasattr(self.rule, "set_state"):
+                self.rule.set_state(_state["rule"])
+            self.wall_seconds = float(_state.get("wall_seconds", 0.0))
+
+    # ---------------------------------------------------------------- running
+    def run(self, events: int | None = None, time: float | None = None,
+            collisions_per_particle: float | None = None, callback=None) -> RunStats:
+        """Advance until ``events`` more events, ``time`` more simulated
+        seconds, or ``collisions_per_particle`` more collisions per particle,
+        whichever comes first.  With ``time`` the run stops exactly at the
+        requested time.  ``callback(sim)`` is called between chunks of
+        events (progress bars, checkpoints)."""
+        if events is None and time is None and collisions_per_particle is None:
+            raise ValidationError("run()", None, "at least one of events, time, collisions_per_particle")
+        for name, v in (("events", events), ("time", time),
+                        ("collisions_per_particle", collisions_per_particle)):
+            if v is not None and not (np.isfinite(v) and v >= 0):
+                raise ValidationError(name, v, "a finite number >= 0")
+        eng = self._engine
+        t_end = eng.t_now + time if time is not None else math.inf
+        ev_left = int(events) if events is not None else -1
+        coll_left = (int(round(collisions_per_particle * eng.N))
+                     if collisions_per_particle is not None else -1)
+        c_start = self._coll_count()
+        i_start = self._impacts()
+        e_start = eng.n_events
+        t_start = eng.t_now
+        w0 = _time.perf_counter()
+        while True:
+            chunk = CHUNK_EVENTS if ev_left < 0 else min(CHUNK_EVENTS, ev_left)
+            c_before = self._coll_count()
+            cl = -1 if coll_left < 0 else max(0, coll_left - (c_before - c_start))
+            status, done = eng.run(chunk, t_end, cl)
+            if status != 0:
+                self.wall_seconds += _time.perf_counter() - w0
+                self._raise_collapse(status)
+            if ev_left >= 0:
+                ev_left -= done
+            if callback is not None:
+                callback(self)
+            finished = (
+                done < chunk
+                or ev_left == 0
+                or (coll_left >= 0 and self._coll_count() - c_start >= coll_left)
+                or eng.t_now >= t_end
+            )
+            if finished:
+                break
+        w = _time.perf_counter() - w0
+        self.wall_seconds += w
+        return RunStats(int(eng.n_events - e_start), int(self._impacts() - i_start),
+                        float(eng.t_now - t_start), w)
+
+    def _impacts(self) -> int:
+        e = self._engine
+        return e.n_pair + e.n_wall + e.n_base
+
+    def _coll_count(self) -> int:
+        e = self._engine
+        return 2 * e.n_pair + e.n_wall + e.n_base
+
+    def _raise_collapse(self, status: int):
+        eng = self._engine
+        recent = Counter(eng.recent_particles()).most_common(6)
+        who = ", ".join(f"{p} (species {self.species[p] + 1}, {n} of the last 256 events)" for p, n in recent)
+        what = ("a run of simultaneous zero-time events" if status == 1
+                else f"the event rate growing more than {eng.rate_factor:g}-fold")
+        raise CollapseError(
+            f"simulation collapsed at t = {eng.t_now!r} s: {what} (inelastic collapse, or a sphere "
+            f"trapped against a boundary). Particles involved: {who}. Remedies: enable or raise the "
+            "stabilisers (Stabilisers(wall_speed=..., base_rest_speed=...)), use the TC model "
+            "(granular.TCModel(rule, contact_time)) or a restitution threshold "
+            "(granular.ElasticBelow(rule, speed)), or raise the restitution coefficients.",
+            time=eng.t_now, particles=[p for p, _ in recent])
+
+    # ------------------------------------------------------------------ state
+    @property
+    def n_particles(self) -> int:
+        return self._engine.N
+
+    @property
+    def time(self) -> float:
+        return float(self._engine.t_now)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(N, 3) positions at the current time (a copy)."""
+        return self._engine.positions()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """(N, 3) velocities at the current time (a copy)."""
+        return self._engine.velocities()
+
+    @property
+    def base_height(self) -> float:
+        return float(self.base.height(self.time)) if self.base is not None else 0.0
+
+    @property
+    def base_velocity(self) -> float:
+        return float(self.base.velocity(self.time)) if self.base is not None else 0.0
+
+    @property
+    def base_phase(self) -> float:
+        """Fraction of the base's period at the current time (0 without a drive)."""
+        b = self.scene.base
+        if isinstance(b, (SawtoothDrive, SinusoidalDrive)):
+            return float((self.time * b.frequency + b.phase) % 1.0)
+        return 0.0
+
+    def kinetic_energy(self) -> float:
+        v = self.velocities
+        return float(0.5 * np.sum(self.masses * np.einsum("ij,ij->i", v, v)))
+
+    def potential_energy(self) -> float:
+        """-sum m g . x (J); zero without gravity."""
+        return float(-np.sum(self.masses * (self.positions @ self.gravity)))
+
+    @property
+    def ledger(self) -> Ledger:
+        count, energy = self._engine.ledger_arrays()
+        led = Ledger(count, energy, self.time, tuple(self.counts))
+        return led - self._ledger_origin if self._ledger_origin is not None else led
+
+    def ledger_reset(self) -> None:
+        """Make :attr:`ledger` count from now on."""
+        self._ledger_origin = None
+        self._ledger_origin = self.ledger
+
+    @property
+    def counters(self) -> dict:
+        c = self._engine.counters()
+        c["wall_seconds"] = self.wall_seconds
+        c["simulated_time"] = self.time
+        c["events_per_s"] = c["events"] / self.wall_seconds if self.wall_seconds > 0 else float("nan")
+        c["collisions_per_s"] = c["collisions"] / self.wall_seconds if self.wall_seconds > 0 else float("nan")
+        return c
+
+    @property
+    def collisions_per_particle(self) -> float:
+        return self._coll_count() / max(1, self._engine.N)
+
+    def get_state(self) -> dict:
+        """Everything needed to continue this run bit for bit (NumPy arrays)."""
+        st = self._engine.get_state()
+        if hasattr(self.rule, "get_state"):
+            st["rule"] = self.rule.get_state()
+        st["wall_seconds"] = np.array(self.wall_seconds)
+        return st
+
+    @classmethod
+    def from_state(cls, scene: Scene, state: dict) -> "Simulation":
+        """Rebuild a simulation of ``scene`` at a state from :meth:`get_state`."""
+        return cls(scene, _state=state)
+
+    # --------------------------------------------------------------- checking
+    def check(self, tolerance: float = 1e-9) -> None:
+        """Raise AssertionError if a pair overlaps by more than ``tolerance``
+        times its contact distance or a sphere is outside a boundary."""
+        from scipy.spatial import cKDTree
+
+        x = self.positions
+        r = self.radii
+        if not np.all(np.isfinite(x)) or not np.all(np.isfinite(self.velocities)):
+            raise AssertionError("non-finite positions or velocities")
+        box = None
+        if isinstance(self.scene.container, Box) and all(self.scene.container.periodic):
+            box = np.array(self.scene.container.lengths)
+            x = np.mod(x, box)
+            x[x >= box] = 0.0
+        tree = cKDTree(x, boxsize=box)
+        pairs = tree.query_pairs(2 * r.max() * (1 - 1e-15), output_type="ndarray")
+        if len(pairs):
+            d = x[pairs[:, 0]] - x[pairs[:, 1]]
+            if box is not None:
+                d -= box * np.round(d / box)
+            dist = np.linalg.norm(d, axis=1)
+            sigma = r[pairs[:, 0]] + r[pairs[:, 1]]
+            bad = dist < sigma * (1 - tolerance)
+            if bad.any():
+                k = int(np.argmax(sigma - dist))
+                i, j = pairs[k]
+                raise AssertionError(f"particles {i} and {j} overlap: distance {dist[k]!r} < "
+                                     f"contact {sigma[k]!r} at t = {self.time!r}")
+        pos = self.positions
+        for b in self.boundaries:
+            base = b.kind_name == "base"
+            if base and hasattr(b, "height"):
+                bad = pos[:, 2] - r < b.height(self.time) - tolerance * 2 * r
+            else:
+                bad = ~np.asarray(b.inside(pos, r * (1 - tolerance)))
+            if np.any(bad):
+                i = int(np.flatnonzero(bad)[0])
+                raise AssertionError(f"particle {i} at {pos[i]} is outside {b!r} at t = {self.time!r}")
+
+    def __repr__(self) -> str:
+        return (f"Simulation(N={self.n_particles}, species={self.counts}, t={self.time:.6g} s, "
+                f"events={self._engine.n_events})")

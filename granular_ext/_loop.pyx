@@ -1,0 +1,807 @@
+# cython: language_level=3
+"""The event loop: exact free flight, one event per particle, cells, a heap.
+
+Design (see docs/theory and docs/architecture.md):
+
+* Every particle carries its own clock (delayed states): its position and
+  velocity are stored at its local time t_i and advanced only when an event
+  touches it, along the exact parabola x + v dt + g dt^2 / 2.  An event costs
+  O(1) particle updates, never O(N).
+* Each particle keeps three candidate events: its earliest pair collision
+  (partner j and j's collision count at prediction, for invalidation), its
+  earliest boundary contact, and its next cell crossing.  The calendar is an
+  indexed binary heap over particles keyed by the earliest of the three:
+  O(log N) per update.
+* Relative motion of two spheres under uniform gravity is linear, so pair
+  prediction is the stable quadratic root of |dr + dv tau| = sigma; touching
+  and overlapping (by rounding) approaching pairs collide at once.
+* Space is divided in cells no smaller than the largest diameter; a pair can
+  only collide if the two are in adjacent cells, so prediction scans 27
+  cells after a collision and only the 9 newly adjacent ones after a cell
+  crossing (the other candidates are still valid).
+* Collisions apply Eq. (1) for pairs and Eq. (3)/(4) for boundaries with the
+  restitution of the CollisionRule; the paper's two stabilisers act after
+  wall and base impacts; every impact is booked in the energy ledger.
+"""
+
+import numpy as np
+cimport numpy as cnp
+from cpython.ref cimport PyObject
+from libc.math cimport sqrt, floor, fabs, INFINITY
+from libc.stdint cimport int64_t
+
+from granular_ext._kinematics cimport first_contact
+from granular_ext._boundaries cimport (Boundary, py_predict, py_contact, KIND_PAIR,
+                                       KIND_WALL, KIND_BASE, KIND_WALL_STABILISER,
+                                       KIND_BASE_STABILISER, N_KINDS)
+from granular_ext._rules cimport CollisionRule, call_restitution
+
+cnp.import_array()
+
+cdef struct Particle:
+    double p[3]     # position at local time t
+    double v[3]     # velocity at local time t
+    double t        # local clock
+    double r        # radius
+
+# event types
+cdef enum:
+    EV_PAIR = 0
+    EV_BOUNDARY = 1
+    EV_CELL = 2
+
+STATUS_OK = 0
+STATUS_ZERO_TIME = 1
+STATUS_RATE = 2
+RING = 256
+
+
+cdef class Engine:
+    """Compiled event loop (internal: use granular.Simulation)."""
+
+    cdef readonly int N, S, n_bounds
+    cdef readonly double t_now
+    # particles
+    cdef object _P, _species, _mass, _ncoll
+    cdef Particle* P
+    cdef int* sp
+    cdef double* m
+    cdef int64_t* ncoll
+    cdef double g[3]
+    cdef bint has_g
+    # cells
+    cdef int nc[3]
+    cdef double clo[3]
+    cdef double cl[3]
+    cdef double box[3]
+    cdef bint per[3]
+    cdef object _head, _cnext, _cprev, _cc
+    cdef int* head
+    cdef int* cnext
+    cdef int* cprev
+    cdef int* cc          # 3 cell coordinates per particle
+    # candidate events
+    cdef object _pt, _pj, _pc, _bt, _bk, _bre, _ct, _cd
+    cdef double* pt
+    cdef int* pj
+    cdef int64_t* pc
+    cdef double* bt
+    cdef int* bk
+    cdef int* bre
+    cdef double* ct
+    cdef int* cd
+    # heap
+    cdef object _hk, _hi, _hp
+    cdef double* hk
+    cdef int* hi
+    cdef int* hp
+    # boundaries and rule
+    cdef list bounds
+    cdef object _bpy
+    cdef PyObject** bptr
+    cdef object _bptr_holder
+    cdef unsigned char* bpy
+    cdef CollisionRule rule
+    cdef bint rule_py
+    # stabilisers
+    cdef readonly double wall_speed, base_rest_speed
+    # ledger: (kind, species a, species b) -> count, energy (Neumaier sums)
+    cdef object _lc, _le, _lec
+    cdef int64_t* lc
+    cdef double* le
+    cdef double* lec
+    # counters
+    cdef readonly int64_t n_events, n_pair, n_wall, n_base, n_cell, n_recheck
+    cdef readonly int64_t n_stale, n_wstab, n_bstab, n_graze
+    # collapse detection
+    cdef public int64_t zero_run_limit, window_events
+    cdef public double rate_factor
+    cdef int64_t zero_run, win_start_events
+    cdef double win_start_time, last_T
+    cdef double rate_ref
+    cdef int ring[256]
+    cdef int ring_pos
+
+    def __init__(self, positions, velocities, radii, species, masses, gravity,
+                 list boundaries, CollisionRule rule, bint rule_python, bpython,
+                 cell_lo, cell_size, cell_n, periodic, box,
+                 double wall_speed, double base_rest_speed, int n_species):
+        cdef int i, k
+        P = np.zeros((len(radii), 8), dtype=np.float64)
+        P[:, 0:3] = positions
+        P[:, 3:6] = velocities
+        P[:, 7] = radii
+        self.N = P.shape[0]
+        self.S = n_species
+        self._P = P
+        self.P = <Particle*>cnp.PyArray_DATA(P)
+        self._species = np.ascontiguousarray(species, dtype=np.int32)
+        self.sp = <int*>cnp.PyArray_DATA(self._species)
+        self._mass = np.ascontiguousarray(masses, dtype=np.float64)
+        self.m = <double*>cnp.PyArray_DATA(self._mass)
+        self._ncoll = np.zeros(self.N, dtype=np.int64)
+        self.ncoll = <int64_t*>cnp.PyArray_DATA(self._ncoll)
+        for k in range(3):
+            self.g[k] = float(gravity[k])
+            self.nc[k] = int(cell_n[k])
+            self.clo[k] = float(cell_lo[k])
+            self.cl[k] = float(cell_size[k])
+            self.per[k] = bool(periodic[k])
+            self.box[k] = float(box[k])
+        self.has_g = self.g[0] != 0.0 or self.g[1] != 0.0 or self.g[2] != 0.0
+        ncells = self.nc[0] * self.nc[1] * self.nc[2]
+        self._head = np.full(ncells, -1, dtype=np.int32)
+        self._cnext = np.full(self.N, -1, dtype=np.int32)
+        self._cprev = np.full(self.N, -1, dtype=np.int32)
+        self._cc = np.zeros(3 * self.N, dtype=np.int32)
+        self.head = <int*>cnp.PyArray_DATA(self._head)
+        self.cnext = <int*>cnp.PyArray_DATA(self._cnext)
+        self.cprev = <int*>cnp.PyArray_DATA(self._cprev)
+        self.cc = <int*>cnp.PyArray_DATA(self._cc)
+        self._pt = np.full(self.N, INFINITY)
+        self._pj = np.full(self.N, -1, dtype=np.int32)
+        self._pc = np.zeros(self.N, dtype=np.int64)
+        self._bt = np.full(self.N, INFINITY)
+        self._bk = np.full(self.N, -1, dtype=np.int32)
+        self._bre = np.zeros(self.N, dtype=np.int32)
+        self._ct = np.full(self.N, INFINITY)
+        self._cd = np.full(self.N, -1, dtype=np.int32)
+        self.pt = <double*>cnp.PyArray_DATA(self._pt)
+        self.pj = <int*>cnp.PyArray_DATA(self._pj)
+        self.pc = <int64_t*>cnp.PyArray_DATA(self._pc)
+        self.bt = <double*>cnp.PyArray_DATA(self._bt)
+        self.bk = <int*>cnp.PyArray_DATA(self._bk)
+        self.bre = <int*>cnp.PyArray_DATA(self._bre)
+        self.ct = <double*>cnp.PyArray_DATA(self._ct)
+        self.cd = <int*>cnp.PyArray_DATA(self._cd)
+        self._hk = np.full(self.N, INFINITY)
+        self._hi = np.arange(self.N, dtype=np.int32)
+        self._hp = np.arange(self.N, dtype=np.int32)
+        self.hk = <double*>cnp.PyArray_DATA(self._hk)
+        self.hi = <int*>cnp.PyArray_DATA(self._hi)
+        self.hp = <int*>cnp.PyArray_DATA(self._hp)
+        self.bounds = list(boundaries)
+        self.n_bounds = len(self.bounds)
+        holder = np.zeros(max(1, self.n_bounds), dtype=np.intp)
+        for k in range(self.n_bounds):
+            holder[k] = <Py_ssize_t><PyObject*>self.bounds[k]
+        self._bptr_holder = holder
+        self.bptr = <PyObject**>cnp.PyArray_DATA(holder)
+        self._bpy = np.zeros(max(1, self.n_bounds), dtype=np.uint8)
+        for k in range(self.n_bounds):
+            self._bpy[k] = 1 if bpython[k] else 0
+        self.bpy = <unsigned char*>cnp.PyArray_DATA(self._bpy)
+        self.rule = rule
+        self.rule_py = rule_python
+        self.wall_speed = wall_speed
+        self.base_rest_speed = base_rest_speed
+        nl = N_KINDS * self.S * self.S
+        self._lc = np.zeros(nl, dtype=np.int64)
+        self._le = np.zeros(nl, dtype=np.float64)
+        self._lec = np.zeros(nl, dtype=np.float64)
+        self.lc = <int64_t*>cnp.PyArray_DATA(self._lc)
+        self.le = <double*>cnp.PyArray_DATA(self._le)
+        self.lec = <double*>cnp.PyArray_DATA(self._lec)
+        self.t_now = 0.0
+        self.zero_run_limit = 10 * self.N + 10000
+        self.window_events = 50 * self.N + 100000
+        self.rate_factor = 1e6
+        self.rate_ref = 0.0
+        self.win_start_events = 0
+        self.win_start_time = 0.0
+        self.last_T = -INFINITY
+        self.zero_run = 0
+        self.ring_pos = 0
+        for i in range(RING):
+            self.ring[i] = -1
+        for i in range(self.N):
+            self._insert_cell(i)
+        for i in range(self.N):
+            self._predict_full(i)
+
+    # ------------------------------------------------------------------ heap
+    cdef inline void _sift_up(self, int pos) noexcept:
+        cdef double key = self.hk[pos]
+        cdef int item = self.hi[pos]
+        cdef int parent
+        while pos > 0:
+            parent = (pos - 1) >> 1
+            if self.hk[parent] <= key:
+                break
+            self.hk[pos] = self.hk[parent]
+            self.hi[pos] = self.hi[parent]
+            self.hp[self.hi[pos]] = pos
+            pos = parent
+        self.hk[pos] = key
+        self.hi[pos] = item
+        self.hp[item] = pos
+
+    cdef inline void _sift_down(self, int pos) noexcept:
+        cdef double key = self.hk[pos]
+        cdef int item = self.hi[pos]
+        cdef int n = self.N
+        cdef int child
+        while True:
+            child = 2 * pos + 1
+            if child >= n:
+                break
+            if child + 1 < n and self.hk[child + 1] < self.hk[child]:
+                child += 1
+            if self.hk[child] >= key:
+                break
+            self.hk[pos] = self.hk[child]
+            self.hi[pos] = self.hi[child]
+            self.hp[self.hi[pos]] = pos
+            pos = child
+        self.hk[pos] = key
+        self.hi[pos] = item
+        self.hp[item] = pos
+
+    cdef inline void _schedule(self, int i) noexcept:
+        cdef double key = self.pt[i]
+        if self.bt[i] < key:
+            key = self.bt[i]
+        if self.ct[i] < key:
+            key = self.ct[i]
+        cdef int pos = self.hp[i]
+        cdef double old = self.hk[pos]
+        self.hk[pos] = key
+        if key < old:
+            self._sift_up(pos)
+        elif key > old:
+            self._sift_down(pos)
+
+    # ---------------------------------------------------------------- motion
+    cdef inline void _advance(self, int i, double T) noexcept:
+        cdef Particle* q = &self.P[i]
+        cdef double dt = T - q.t
+        if dt != 0.0:
+            if self.has_g:
+                q.p[0] += (q.v[0] + 0.5 * self.g[0] * dt) * dt
+                q.p[1] += (q.v[1] + 0.5 * self.g[1] * dt) * dt
+                q.p[2] += (q.v[2] + 0.5 * self.g[2] * dt) * dt
+                q.v[0] += self.g[0] * dt
+                q.v[1] += self.g[1] * dt
+                q.v[2] += self.g[2] * dt
+            else:
+                q.p[0] += q.v[0] * dt
+                q.p[1] += q.v[1] * dt
+                q.p[2] += q.v[2] * dt
+        q.t = T
+
+    # ----------------------------------------------------------------- cells
+    cdef inline int _cell_index(self, int cx, int cy, int cz) noexcept:
+        return cx + self.nc[0] * (cy + self.nc[1] * cz)
+
+    cdef void _insert_cell(self, int i) noexcept:
+        cdef int k, c
+        cdef double f
+        for k in range(3):
+            f = floor((self.P[i].p[k] - self.clo[k]) / self.cl[k])
+            if f < 0.0:
+                c = 0
+            elif f >= self.nc[k]:
+                c = self.nc[k] - 1
+            else:
+                c = <int>f
+            self.cc[3 * i + k] = c
+        self._link(i)
+
+    cdef inline void _link(self, int i) noexcept:
+        cdef int c = self._cell_index(self.cc[3 * i], self.cc[3 * i + 1], self.cc[3 * i + 2])
+        cdef int h = self.head[c]
+        self.cnext[i] = h
+        self.cprev[i] = -1
+        if h >= 0:
+            self.cprev[h] = i
+        self.head[c] = i
+
+    cdef inline void _unlink(self, int i) noexcept:
+        cdef int nx = self.cnext[i]
+        cdef int pv = self.cprev[i]
+        if pv >= 0:
+            self.cnext[pv] = nx
+        else:
+            self.head[self._cell_index(self.cc[3 * i], self.cc[3 * i + 1], self.cc[3 * i + 2])] = nx
+        if nx >= 0:
+            self.cprev[nx] = pv
+
+    cdef void _predict_crossing(self, int i) noexcept:
+        cdef Particle* q = &self.P[i]
+        cdef double best = INFINITY, tau, a, bound
+        cdef int k, c, best_dir = -1
+        for k in range(3):
+            a = 0.5 * self.g[k] if self.has_g else 0.0
+            c = self.cc[3 * i + k]
+            if c < self.nc[k] - 1 or self.per[k]:
+                bound = self.clo[k] + (c + 1) * self.cl[k]
+                tau = first_contact(bound - q.p[k], -q.v[k], -a)
+                if tau < best:
+                    best = tau
+                    best_dir = 2 * k + 1
+            if c > 0 or self.per[k]:
+                bound = self.clo[k] + c * self.cl[k]
+                tau = first_contact(q.p[k] - bound, q.v[k], a)
+                if tau < best:
+                    best = tau
+                    best_dir = 2 * k
+        self.ct[i] = q.t + best
+        self.cd[i] = best_dir
+
+    # ------------------------------------------------------------ prediction
+    cdef inline double _pair_time(self, Particle* a, Particle* b, double sx,
+                                  double sy, double sz, double T) noexcept:
+        cdef double dt = T - b.t
+        cdef double bx, by, bz, ux, uy, uz, dx, dy, dz, dvx, dvy, dvz
+        cdef double bb, c, aa, disc, sig
+        if self.has_g:
+            bx = b.p[0] + (b.v[0] + 0.5 * self.g[0] * dt) * dt
+            by = b.p[1] + (b.v[1] + 0.5 * self.g[1] * dt) * dt
+            bz = b.p[2] + (b.v[2] + 0.5 * self.g[2] * dt) * dt
+            ux = b.v[0] + self.g[0] * dt
+            uy = b.v[1] + self.g[1] * dt
+            uz = b.v[2] + self.g[2] * dt
+        else:
+            bx = b.p[0] + b.v[0] * dt
+            by = b.p[1] + b.v[1] * dt
+            bz = b.p[2] + b.v[2] * dt
+            ux = b.v[0]
+            uy = b.v[1]
+            uz = b.v[2]
+        dx = a.p[0] - bx - sx
+        dy = a.p[1] - by - sy
+        dz = a.p[2] - bz - sz
+        dvx = a.v[0] - ux
+        dvy = a.v[1] - uy
+        dvz = a.v[2] - uz
+        bb = dx * dvx + dy * dvy + dz * dvz
+        if bb >= 0.0:
+            return INFINITY
+        sig = a.r + b.r
+        c = dx * dx + dy * dy + dz * dz - sig * sig
+        if c <= 0.0:
+            return T          # touching or overlapping by rounding, approaching
+        aa = dvx * dvx + dvy * dvy + dvz * dvz
+        disc = bb * bb - aa * c
+        if disc <= 0.0:
+            return INFINITY   # miss (or graze within rounding)
+        return T + c / (-bb + sqrt(disc))
+
+    cdef inline int _axis_neighbours(self, int k, int c, int* idx, double* sh) noexcept:
+        """The (up to 3) neighbour cell coordinates along axis k and their
+        periodic image shifts; returns how many."""
+        cdef int d, j, n = 0
+        for d in range(-1, 2):
+            j = c + d
+            if j < 0:
+                if not self.per[k]:
+                    continue
+                j += self.nc[k]
+                sh[n] = -self.box[k]
+            elif j >= self.nc[k]:
+                if not self.per[k]:
+                    continue
+                j -= self.nc[k]
+                sh[n] = self.box[k]
+            else:
+                sh[n] = 0.0
+            idx[n] = j
+            n += 1
+        return n
+
+    cdef void _scan_cells(self, int i, int* ix, double* sx, int nx, int* iy, double* sy,
+                          int ny, int* iz, double* sz, int nz, double* best,
+                          int* partner) noexcept:
+        cdef Particle* a = &self.P[i]
+        cdef Particle* b
+        cdef double T = a.t, tc
+        cdef int u, w, z, j
+        for z in range(nz):
+            for w in range(ny):
+                for u in range(nx):
+                    j = self.head[self._cell_index(ix[u], iy[w], iz[z])]
+                    while j >= 0:
+                        if j != i:
+                            tc = self._pair_time(a, &self.P[j], sx[u], sy[w], sz[z], T)
+                            if tc < best[0]:
+                                best[0] = tc
+                                partner[0] = j
+                        j = self.cnext[j]
+
+    cdef int _predict_boundaries(self, int i) except -1:
+        cdef Particle* q = &self.P[i]
+        cdef double best = INFINITY, tc
+        cdef int k, re, best_k = -1, best_re = 0
+        cdef Boundary b
+        for k in range(self.n_bounds):
+            b = <Boundary>self.bptr[k]
+            re = 0
+            if self.bpy[k]:
+                tc = py_predict(b, q.t, q.p, q.v, q.r, &re)
+            else:
+                tc = b.c_predict(q.t, q.p, q.v, q.r, &re)
+            if tc < best:
+                best = tc
+                best_k = k
+                best_re = re
+        self.bt[i] = best
+        self.bk[i] = best_k
+        self.bre[i] = best_re
+        return 0
+
+    cdef int _predict_full(self, int i) except -1:
+        """All candidate events of particle i from the current time (i is
+        advanced to it)."""
+        cdef int ix[3]
+        cdef int iy[3]
+        cdef int iz[3]
+        cdef double sx[3]
+        cdef double sy[3]
+        cdef double sz[3]
+        cdef int nx, ny, nz, partner = -1
+        cdef double best = INFINITY
+        self._advance(i, self.t_now)
+        nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
+        ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
+        nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
+        self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner)
+        self.pt[i] = best
+        self.pj[i] = partner
+        self.pc[i] = self.ncoll[partner] if partner >= 0 else 0
+        self._predict_boundaries(i)
+        self._predict_crossing(i)
+        self._schedule(i)
+        return 0
+
+    # ---------------------------------------------------------------- ledger
+    cdef inline void _book(self, int kind, int a, int b, double dE) noexcept:
+        cdef int idx = (kind * self.S + a) * self.S + b
+        cdef double s = self.le[idx]
+        cdef double t = s + dE
+        if fabs(s) >= fabs(dE):
+            self.lec[idx] += (s - t) + dE
+        else:
+            self.lec[idx] += (dE - t) + s
+        self.le[idx] = t
+        self.lc[idx] += 1
+
+    # ---------------------------------------------------------------- events
+    cdef int _collide_pair(self, int i, int j, double T) except -1:
+        cdef Particle* a = &self.P[i]
+        cdef Particle* b = &self.P[j]
+        cdef double n[3]
+        cdef double d = 0.0, u = 0.0, c, mi, mj, fi, fj, e0i, e0j, e1i, e1j
+        cdef int k, si, sj
+        self._advance(i, T)
+        self._advance(j, T)
+        for k in range(3):
+            n[k] = b.p[k] - a.p[k]
+            if self.per[k]:
+                n[k] -= self.box[k] * floor(n[k] / self.box[k] + 0.5)
+            d += n[k] * n[k]
+        d = sqrt(d)
+        for k in range(3):
+            n[k] /= d
+            u += (a.v[k] - b.v[k]) * n[k]
+        if u > 0.0:
+            si = self.sp[i]
+            sj = self.sp[j]
+            c = call_restitution(self.rule, self.rule_py, KIND_PAIR, i, j, si, sj, u, T)
+            mi = self.m[i]
+            mj = self.m[j]
+            e0i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
+            e0j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
+            fi = mj / (mi + mj) * (1.0 + c) * u      # Eq. (1a)
+            fj = mi / (mi + mj) * (1.0 + c) * u      # Eq. (1b)
+            for k in range(3):
+                a.v[k] -= fi * n[k]
+                b.v[k] += fj * n[k]
+            e1i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
+            e1j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
+            self._book(KIND_PAIR, si, sj, 0.5 * mi * (e1i - e0i))
+            self._book(KIND_PAIR, sj, si, 0.5 * mj * (e1j - e0j))
+            self.n_pair += 1
+        else:
+            self.n_graze += 1
+        self.ncoll[i] += 1
+        self.ncoll[j] += 1
+        self._predict_full(i)
+        self._predict_full(j)
+        return 0
+
+    cdef int _collide_boundary(self, int i, int kb, double T) except -1:
+        cdef Particle* q = &self.P[i]
+        cdef Boundary b = <Boundary>self.bptr[kb]
+        cdef double n[3]
+        cdef double vw[3]
+        cdef double u = 0.0, c, e0, e1, e2, s, sep, mi
+        cdef int k, si = self.sp[i], kind = b.kind
+        self._advance(i, T)
+        if self.bpy[kb]:
+            py_contact(b, T, q.p, q.v, q.r, n, vw)
+        else:
+            b.c_contact(T, q.p, q.v, q.r, n, vw)
+        for k in range(3):
+            u += (q.v[k] - vw[k]) * n[k]
+        mi = self.m[i]
+        e0 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
+        if kind == KIND_BASE and self.base_rest_speed > 0.0 and u < self.base_rest_speed:
+            # stabiliser: the sphere moves with the base -> send it off the base
+            # with the base's own speed relative to it (at least the threshold)
+            sep = fabs(vw[0] * n[0] + vw[1] * n[1] + vw[2] * n[2])
+            if sep < self.base_rest_speed:
+                sep = self.base_rest_speed
+            for k in range(3):
+                q.v[k] -= (u + sep) * n[k]
+            e1 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
+            self._book(KIND_BASE_STABILISER, si, si, 0.5 * mi * (e1 - e0))
+            self.n_bstab += 1
+        elif u > 0.0:
+            c = call_restitution(self.rule, self.rule_py, kind, i, -1, si, si, u, T)
+            for k in range(3):
+                q.v[k] -= (1.0 + c) * u * n[k]          # Eqs. (3), (4)
+            e1 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
+            self._book(kind, si, si, 0.5 * mi * (e1 - e0))
+            if kind == KIND_WALL:
+                self.n_wall += 1
+                if self.wall_speed > 0.0:
+                    s = 0.0
+                    for k in range(3):
+                        s -= (q.v[k] - vw[k]) * n[k]
+                    if s < self.wall_speed:
+                        # stabiliser: inward impulse up to the threshold speed
+                        for k in range(3):
+                            q.v[k] -= (self.wall_speed - s) * n[k]
+                        e2 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
+                        self._book(KIND_WALL_STABILISER, si, si, 0.5 * mi * (e2 - e1))
+                        self.n_wstab += 1
+            else:
+                self.n_base += 1
+        else:
+            self.n_graze += 1
+        self.ncoll[i] += 1
+        self._predict_full(i)
+        return 0
+
+    cdef int _cross_cell(self, int i, double T) except -1:
+        cdef int ix[3]
+        cdef int iy[3]
+        cdef int iz[3]
+        cdef double sx[3]
+        cdef double sy[3]
+        cdef double sz[3]
+        cdef int nx, ny, nz, partner = -1
+        cdef double best = INFINITY
+        cdef int dirc = self.cd[i]
+        cdef int k = dirc >> 1
+        cdef int up = dirc & 1
+        cdef int c, layer
+        self._advance(i, T)
+        self._unlink(i)
+        c = self.cc[3 * i + k] + (1 if up else -1)
+        if c >= self.nc[k]:
+            c = 0
+            self.P[i].p[k] -= self.box[k]
+        elif c < 0:
+            c = self.nc[k] - 1
+            self.P[i].p[k] += self.box[k]
+        self.cc[3 * i + k] = c
+        self._link(i)
+        self.n_cell += 1
+        # only the layer of cells that has just become adjacent is new
+        layer = c + (1 if up else -1)
+        nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
+        ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
+        nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
+        if k == 0:
+            nx = self._layer(0, layer, ix, sx)
+        elif k == 1:
+            ny = self._layer(1, layer, iy, sy)
+        else:
+            nz = self._layer(2, layer, iz, sz)
+        if nx > 0 and ny > 0 and nz > 0:
+            self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner)
+            if best < self.pt[i]:
+                self.pt[i] = best
+                self.pj[i] = partner
+                self.pc[i] = self.ncoll[partner]
+        self._predict_crossing(i)
+        self._schedule(i)
+        return 0
+
+    cdef inline int _layer(self, int k, int j, int* idx, double* sh) noexcept:
+        if j < 0:
+            if not self.per[k]:
+                return 0
+            j += self.nc[k]
+            sh[0] = -self.box[k]
+        elif j >= self.nc[k]:
+            if not self.per[k]:
+                return 0
+            j -= self.nc[k]
+            sh[0] = self.box[k]
+        else:
+            sh[0] = 0.0
+        idx[0] = j
+        return 1
+
+    cdef int _step(self) except -1:
+        """Process the earliest event.  Returns a STATUS code."""
+        cdef int i = self.hi[0]
+        cdef double T = self.hk[0]
+        cdef int j
+        if T < self.t_now:
+            T = self.t_now
+        # collapse detection: runs of zero-time events
+        if T == self.last_T:
+            self.zero_run += 1
+            if self.zero_run > self.zero_run_limit:
+                return STATUS_ZERO_TIME
+        else:
+            self.zero_run = 0
+        self.last_T = T
+        self.t_now = T
+        self.n_events += 1
+        self.ring[self.ring_pos] = i
+        self.ring_pos = (self.ring_pos + 1) & (RING - 1)
+        if self.pt[i] <= self.bt[i] and self.pt[i] <= self.ct[i]:
+            j = self.pj[i]
+            if self.ncoll[j] != self.pc[i]:
+                self.n_stale += 1
+                self._predict_full(i)
+            else:
+                self._collide_pair(i, j, T)
+        elif self.bt[i] <= self.ct[i]:
+            if self.bre[i]:
+                self.n_recheck += 1
+                self._advance(i, T)
+                self._predict_boundaries(i)
+                self._schedule(i)
+            else:
+                self._collide_boundary(i, self.bk[i], T)
+        else:
+            self._cross_cell(i, T)
+        return STATUS_OK
+
+    def run(self, int64_t max_events=-1, double t_end=INFINITY, int64_t max_collisions=-1):
+        """Process events until max_events more events, simulated time t_end,
+        or max_collisions more collisions (pair, wall and base impacts; each
+        pair collision counts twice: once per participant) are reached.
+        Returns (status, events processed)."""
+        cdef int64_t e0 = self.n_events
+        cdef int64_t c0 = 2 * self.n_pair + self.n_wall + self.n_base
+        cdef int64_t ev_limit = e0 + max_events if max_events >= 0 else -1
+        cdef int64_t c_limit = c0 + max_collisions if max_collisions >= 0 else -1
+        cdef int status = STATUS_OK
+        cdef double span, rate
+        if self.N == 0:
+            if t_end != INFINITY:
+                self.t_now = t_end
+            return STATUS_OK, 0
+        while True:
+            if ev_limit >= 0 and self.n_events >= ev_limit:
+                break
+            if c_limit >= 0 and 2 * self.n_pair + self.n_wall + self.n_base >= c_limit:
+                break
+            if self.hk[0] > t_end:
+                self.t_now = t_end
+                break
+            if self.hk[0] == INFINITY:
+                break
+            status = self._step()
+            if status != STATUS_OK:
+                break
+            if self.n_events - self.win_start_events >= self.window_events:
+                span = self.t_now - self.win_start_time
+                rate = (self.n_events - self.win_start_events) / span if span > 0 else INFINITY
+                if self.rate_ref > 0.0 and rate > self.rate_factor * self.rate_ref:
+                    status = STATUS_RATE
+                    break
+                if self.rate_ref == 0.0 or rate < self.rate_ref:
+                    self.rate_ref = rate
+                self.win_start_events = self.n_events
+                self.win_start_time = self.t_now
+        return status, self.n_events - e0
+
+    # ------------------------------------------------------------ accessors
+    def positions(self, double T=-1.0):
+        """(N, 3) positions at time T (default: now), without touching the state."""
+        if T < 0:
+            T = self.t_now
+        P = self._P
+        dt = (T - P[:, 6])[:, None]
+        g = np.array([self.g[0], self.g[1], self.g[2]])
+        return P[:, 0:3] + P[:, 3:6] * dt + 0.5 * g * dt * dt
+
+    def velocities(self, double T=-1.0):
+        if T < 0:
+            T = self.t_now
+        P = self._P
+        dt = (T - P[:, 6])[:, None]
+        g = np.array([self.g[0], self.g[1], self.g[2]])
+        return P[:, 3:6] + g * dt
+
+    def ledger_arrays(self):
+        S = self.S
+        count = np.array(self._lc).reshape(N_KINDS, S, S)
+        energy = (np.array(self._le) + np.array(self._lec)).reshape(N_KINDS, S, S)
+        return count, energy
+
+    def counters(self):
+        return {
+            "events": int(self.n_events), "pair": int(self.n_pair), "wall": int(self.n_wall),
+            "base": int(self.n_base), "cell": int(self.n_cell), "recheck": int(self.n_recheck),
+            "stale": int(self.n_stale), "wall_stabiliser": int(self.n_wstab),
+            "base_stabiliser": int(self.n_bstab), "graze": int(self.n_graze),
+            "collisions": int(self.n_pair + self.n_wall + self.n_base),
+        }
+
+    def recent_particles(self):
+        """Particles of the last (up to 256) events, oldest first."""
+        out = [self.ring[(self.ring_pos + k) & (RING - 1)] for k in range(RING)]
+        return [p for p in out if p >= 0]
+
+    def particle_collision_counts(self):
+        return np.array(self._ncoll)
+
+    _STATE_ARRAYS = ("_P", "_ncoll", "_head", "_cnext", "_cprev", "_cc", "_pt", "_pj", "_pc",
+                     "_bt", "_bk", "_bre", "_ct", "_cd", "_hk", "_hi", "_hp", "_lc", "_le", "_lec")
+
+    def get_state(self):
+        """Every array and scalar of the loop: restoring it continues the run
+        bit for bit."""
+        st = {name[1:]: np.array(getattr(self, name)) for name in self._STATE_ARRAYS}
+        st["scalars_f"] = np.array([self.t_now, self.win_start_time, self.last_T, self.rate_ref])
+        st["scalars_i"] = np.array([self.n_events, self.n_pair, self.n_wall, self.n_base,
+                                    self.n_cell, self.n_recheck, self.n_stale, self.n_wstab,
+                                    self.n_bstab, self.n_graze, self.zero_run,
+                                    self.win_start_events, self.ring_pos], dtype=np.int64)
+        st["ring"] = np.array([self.ring[k] for k in range(RING)], dtype=np.int32)
+        return st
+
+    def set_state(self, st):
+        cdef int k
+        for name in self._STATE_ARRAYS:
+            dst = getattr(self, name)
+            src = np.asarray(st[name[1:]])
+            if src.shape != dst.shape or src.dtype != dst.dtype:
+                raise ValueError(f"state array {name[1:]!r} has shape {src.shape} / {src.dtype}, "
+                                 f"expected {dst.shape} / {dst.dtype}")
+            dst[...] = src
+        f = st["scalars_f"]
+        self.t_now, self.win_start_time, self.last_T, self.rate_ref = (float(x) for x in f)
+        (self.n_events, self.n_pair, self.n_wall, self.n_base, self.n_cell, self.n_recheck,
+         self.n_stale, self.n_wstab, self.n_bstab, self.n_graze, self.zero_run,
+         self.win_start_events, ring_pos) = (int(x) for x in st["scalars_i"])
+        self.ring_pos = ring_pos
+        for k in range(RING):
+            self.ring[k] = int(st["ring"][k])
+
+    def check_heap(self):
+        """Debug: verify the heap property and the position index."""
+        for pos in range(self.N):
+            if self.hp[self.hi[pos]] != pos:
+                return False
+            if pos > 0 and self.hk[(pos - 1) >> 1] > self.hk[pos]:
+                return False
+        return True

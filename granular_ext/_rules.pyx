@@ -1,0 +1,357 @@
+# cython: language_level=3
+"""Collision laws: the restitution coefficient of every impact.
+
+The event loop applies Eq. (1) (pairs), Eq. (3) (side wall) and Eq. (4) (base)
+of Krouskop & Talbot with the coefficient c returned by the rule:
+
+    pair:      v_i' = v_i - m_j/(m_i+m_j) (1+c) (v_ij . n) n,  v_j' = ... (1b)
+    boundary:  v'   = v - (1+c) ((v - v_w) . n) n
+
+so a rule only decides c (it may depend on the kind, the species, the normal
+impact speed, the particles and the time).  Compiled rules override the cdef
+kernel ``c_restitution``; a plain-Python subclass overrides
+:meth:`CollisionRule.restitution` and runs on the same loop, slower.
+"""
+
+import numpy as np
+cimport numpy as cnp
+from libc.math cimport pow, isfinite, INFINITY
+
+from granular_ext._boundaries cimport KIND_PAIR, KIND_WALL, KIND_BASE
+
+cnp.import_array()
+
+_PY_TPFLAGS_HEAPTYPE = 1 << 9
+
+
+def overrides_in_python(obj, names):
+    """True if a plain-Python class in ``type(obj).__mro__`` (before the first
+    compiled class) defines one of ``names``: the object then needs the
+    generic Python path of the event loop."""
+    for cls in type(obj).__mro__:
+        if not (cls.__flags__ & _PY_TPFLAGS_HEAPTYPE):
+            return False
+        if any(name in cls.__dict__ for name in names):
+            return True
+    return False
+
+
+cdef class CollisionRule:
+    """Abstract collision law.  Subclass in Python (override
+    :meth:`restitution`) or in Cython (override ``c_restitution``)."""
+
+    def __init__(self):
+        self.n_species = 0
+
+    def attach(self, int n_particles, int n_species):
+        """Called by the simulation before the run (allocate per-particle state)."""
+        self.n_species = n_species
+
+    def restitution(self, int kind, int i, int j, int species_i, int species_j,
+                    double normal_speed, double time):
+        """Restitution coefficient in [0, 1] for one impact (see module doc)."""
+        raise NotImplementedError(f"{type(self).__name__} must implement restitution()")
+
+    cdef double c_restitution(self, int kind, int i, int j, int si, int sj,
+                              double vn, double t) except? -1.0:
+        return py_restitution(self, kind, i, j, si, sj, vn, t)
+
+    def _restitution_compiled(self, int kind, int i, int j, int si, int sj, double vn, double t):
+        return self.c_restitution(kind, i, j, si, sj, vn, t)
+
+    def to_dict(self):
+        raise NotImplementedError
+
+
+cdef double py_restitution(CollisionRule rule, int kind, int i, int j, int si, int sj,
+                           double vn, double t) except? -1.0:
+    """Call a Python subclass's restitution() (the slow, generic path)."""
+    c = float(rule.restitution(kind, i, j, si, sj, vn, t))
+    if not (0.0 <= c <= 1.0):
+        raise ValueError(f"{type(rule).__name__}.restitution returned {c!r}: "
+                         "a restitution coefficient must lie in [0, 1]")
+    return c
+
+
+cdef double call_restitution(CollisionRule rule, bint python, int kind, int i, int j,
+                             int si, int sj, double vn, double t) except? -1.0:
+    if python:
+        return py_restitution(rule, kind, i, j, si, sj, vn, t)
+    return rule.c_restitution(kind, i, j, si, sj, vn, t)
+
+
+def _matrix(name, value, n=None):
+    a = np.array(value, dtype=np.float64)
+    if a.ndim == 0 and n is not None:
+        a = np.full((n, n), float(a))
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ValueError(f"{name} = {value!r} is invalid: must be a square species x species matrix")
+    if not np.all(np.isfinite(a)) or not np.allclose(a, a.T, rtol=0, atol=0):
+        raise ValueError(f"{name} = {value!r} is invalid: must be finite and symmetric")
+    return np.ascontiguousarray(a)
+
+
+def _vector(name, value, n):
+    a = np.array(value, dtype=np.float64)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} = {value!r} is invalid: must be {n} finite values, one per species")
+    return np.ascontiguousarray(a)
+
+
+cdef class ConstantRestitution(CollisionRule):
+    """Constant coefficients (the paper's choice): c_ab for pairs (c11, c22,
+    c12), c_w per species for the side wall, c_b per species for the base."""
+
+    def __init__(self, pair, wall, base):
+        CollisionRule.__init__(self)
+        p = _matrix("pair", pair)
+        n = p.shape[0]
+        w = _vector("wall", wall, n)
+        b = _vector("base", base, n)
+        for name, arr in (("pair", p), ("wall", w), ("base", b)):
+            if np.any(arr < 0) or np.any(arr > 1):
+                raise ValueError(f"{name} = {arr.tolist()!r} is invalid: restitution must lie in [0, 1]")
+        self._pair, self._wall, self._base = p, w, b
+        self.n_species = n
+
+    def attach(self, int n_particles, int n_species):
+        if n_species > self._pair.shape[0]:
+            raise ValueError(f"ConstantRestitution has coefficients for {self._pair.shape[0]} "
+                             f"species, the scene has {n_species}")
+        self.n_species = n_species
+
+    cdef double c_restitution(self, int kind, int i, int j, int si, int sj,
+                              double vn, double t) except? -1.0:
+        if kind == KIND_PAIR:
+            return self._pair[si, sj]
+        if kind == KIND_WALL:
+            return self._wall[si]
+        return self._base[si]
+
+    def restitution(self, int kind, int i, int j, int species_i, int species_j,
+                    double normal_speed, double time):
+        return self.c_restitution(kind, i, j, species_i, species_j, normal_speed, time)
+
+    @property
+    def pair(self):
+        return np.asarray(self._pair).copy()
+
+    @property
+    def wall(self):
+        return np.asarray(self._wall).copy()
+
+    @property
+    def base(self):
+        return np.asarray(self._base).copy()
+
+    def to_dict(self):
+        return {"pair": self.pair.tolist(), "wall": self.wall.tolist(), "base": self.base.tolist()}
+
+    @classmethod
+    def from_dict(cls, d):
+        return cls(d["pair"], d["wall"], d["base"])
+
+    def __reduce__(self):
+        return (ConstantRestitution, (self.pair, self.wall, self.base))
+
+    def __repr__(self):
+        return f"ConstantRestitution(pair={self.pair.tolist()}, wall={self.wall.tolist()}, base={self.base.tolist()})"
+
+
+# Ramirez, Poeschel, Brilliantov & Schwager, PRE 60, 4465 (1999), Eq. (29):
+# viscoelastic spheres (Brilliantov et al., PRE 53, 5382 (1996)),
+#   eps(v) = 1 - C1 s v^(1/5) + C2 s^2 v^(2/5) - ...
+# with s = A (3/2)^(2/5) rho^(2/5)... a material scale in (s/m)^(1/5).
+DEF C1 = 1.15344
+DEF C2 = 0.79826
+
+
+cdef inline double _visco(double s, double vn) noexcept:
+    cdef double q, e
+    if s == 0.0 or vn <= 0.0:
+        return 1.0
+    q = s * pow(vn, 0.2)
+    e = 1.0 - C1 * q + C2 * q * q
+    if e < 0.0:
+        return 0.0
+    if e > 1.0:
+        return 1.0
+    return e
+
+
+cdef class ViscoelasticRestitution(CollisionRule):
+    """Velocity-dependent restitution of viscoelastic spheres (Brilliantov et
+    al., PRE 53, 5382 (1996)) in the closed form of Schwager & Poeschel /
+    Ramirez et al., PRE 60, 4465 (1999):
+
+        c(v) = 1 - C1 s v^(1/5) + C2 s^2 v^(2/5),  C1 = 1.15344, C2 = 0.79826
+
+    truncated after second order and clipped to [0, 1]; ``s`` (in
+    (s/m)^(1/5)) is a per-pair / per-species material scale.
+    :meth:`matching` picks the scales that give chosen coefficients at a
+    reference impact speed.
+    """
+
+    def __init__(self, pair, wall, base):
+        CollisionRule.__init__(self)
+        p = _matrix("pair", pair)
+        n = p.shape[0]
+        w = _vector("wall", wall, n)
+        b = _vector("base", base, n)
+        for name, arr in (("pair", p), ("wall", w), ("base", b)):
+            if np.any(arr < 0):
+                raise ValueError(f"{name} = {arr.tolist()!r} is invalid: scales must be >= 0")
+        self._pair, self._wall, self._base = p, w, b
+        self.n_species = n
+
+    @staticmethod
+    def scale_for(double c, double speed):
+        """The scale s for which c(speed) = c (smaller root of the quadratic)."""
+        if not (0.0 < c <= 1.0) or not (speed > 0):
+            raise ValueError(f"c = {c!r}, speed = {speed!r} are invalid: need 0 < c <= 1 and speed > 0")
+        # C2 q^2 - C1 q + (1 - c) = 0
+        disc = C1 * C1 - 4.0 * C2 * (1.0 - c)
+        if disc < 0:
+            raise ValueError(f"c = {c!r} is below the minimum {1 - C1 * C1 / (4 * C2):.4f} of the "
+                             "second-order viscoelastic form")
+        q = 2.0 * (1.0 - c) / (C1 + disc ** 0.5)
+        return q / speed ** 0.2
+
+    @classmethod
+    def matching(cls, pair, wall, base, double speed):
+        """Scales such that the coefficients equal ``pair``/``wall``/``base``
+        at impact speed ``speed`` (m/s)."""
+        p = _matrix("pair", pair)
+        n = p.shape[0]
+        f = np.vectorize(lambda c: cls.scale_for(c, speed))
+        return cls(f(p), f(_vector("wall", wall, n)), f(_vector("base", base, n)))
+
+    def attach(self, int n_particles, int n_species):
+        if n_species > self._pair.shape[0]:
+            raise ValueError(f"ViscoelasticRestitution has scales for {self._pair.shape[0]} "
+                             f"species, the scene has {n_species}")
+        self.n_species = n_species
+
+    cdef double c_restitution(self, int kind, int i, int j, int si, int sj,
+                              double vn, double t) except? -1.0:
+        if kind == KIND_PAIR:
+            return _visco(self._pair[si, sj], vn)
+        if kind == KIND_WALL:
+            return _visco(self._wall[si], vn)
+        return _visco(self._base[si], vn)
+
+    def restitution(self, int kind, int i, int j, int species_i, int species_j,
+                    double normal_speed, double time):
+        return self.c_restitution(kind, i, j, species_i, species_j, normal_speed, time)
+
+    def to_dict(self):
+        return {"pair": np.asarray(self._pair).tolist(), "wall": np.asarray(self._wall).tolist(),
+                "base": np.asarray(self._base).tolist()}
+
+    @classmethod
+    def from_dict(cls, d):
+        return cls(d["pair"], d["wall"], d["base"])
+
+    def __reduce__(self):
+        d = self.to_dict()
+        return (ViscoelasticRestitution, (d["pair"], d["wall"], d["base"]))
+
+
+cdef class TCModel(CollisionRule):
+    """Luding & McNamara's TC model (cond-mat/9810009): an impact is elastic
+    (c = 1) if a participant's previous impact was less than ``contact_time``
+    ago; otherwise ``inner`` decides.  Keeps one time per particle."""
+
+    def __init__(self, CollisionRule inner, double contact_time):
+        CollisionRule.__init__(self)
+        if not (contact_time >= 0.0 and isfinite(contact_time)):
+            raise ValueError(f"contact_time = {contact_time!r} is invalid: must be a finite time >= 0")
+        self.inner = inner
+        self.contact_time = contact_time
+
+    def attach(self, int n_particles, int n_species):
+        self.inner.attach(n_particles, n_species)
+        self.inner_python = overrides_in_python(self.inner, ("restitution",))
+        self.last = np.full(n_particles, -INFINITY)
+        self.n_species = n_species
+
+    cdef double c_restitution(self, int kind, int i, int j, int si, int sj,
+                              double vn, double t) except? -1.0:
+        cdef bint recent = (t - self.last[i]) < self.contact_time
+        if j >= 0:
+            recent = recent or (t - self.last[j]) < self.contact_time
+            self.last[j] = t
+        self.last[i] = t
+        if recent:
+            return 1.0
+        return call_restitution(self.inner, self.inner_python, kind, i, j, si, sj, vn, t)
+
+    def restitution(self, int kind, int i, int j, int species_i, int species_j,
+                    double normal_speed, double time):
+        return self.c_restitution(kind, i, j, species_i, species_j, normal_speed, time)
+
+    def get_state(self):
+        return {"last": np.asarray(self.last).copy()}
+
+    def set_state(self, state):
+        self.last = np.array(state["last"], dtype=np.float64)
+
+    def to_dict(self):
+        return {"contact_time": self.contact_time,
+                "inner": {"class": f"{type(self.inner).__module__}.{type(self.inner).__qualname__}",
+                          **self.inner.to_dict()}}
+
+    @classmethod
+    def from_dict(cls, d):
+        import importlib
+        inner = dict(d["inner"])
+        mod, _, name = inner.pop("class").rpartition(".")
+        return cls(getattr(importlib.import_module(mod), name).from_dict(inner), d["contact_time"])
+
+    def __reduce__(self):
+        return (TCModel, (self.inner, self.contact_time))
+
+
+cdef class ElasticBelow(CollisionRule):
+    """A restitution threshold: impacts slower than ``speed`` (m/s) are
+    elastic (c = 1), faster ones follow ``inner`` (a remedy for inelastic
+    collapse)."""
+
+    def __init__(self, CollisionRule inner, double speed):
+        CollisionRule.__init__(self)
+        if not (speed >= 0.0 and isfinite(speed)):
+            raise ValueError(f"speed = {speed!r} is invalid: must be a finite speed >= 0")
+        self.inner = inner
+        self.speed = speed
+
+    def attach(self, int n_particles, int n_species):
+        self.inner.attach(n_particles, n_species)
+        self.inner_python = overrides_in_python(self.inner, ("restitution",))
+        self.n_species = n_species
+
+    cdef double c_restitution(self, int kind, int i, int j, int si, int sj,
+                              double vn, double t) except? -1.0:
+        if vn < self.speed:
+            return 1.0
+        return call_restitution(self.inner, self.inner_python, kind, i, j, si, sj, vn, t)
+
+    def restitution(self, int kind, int i, int j, int species_i, int species_j,
+                    double normal_speed, double time):
+        return self.c_restitution(kind, i, j, species_i, species_j, normal_speed, time)
+
+    def to_dict(self):
+        return {"speed": self.speed,
+                "inner": {"class": f"{type(self.inner).__module__}.{type(self.inner).__qualname__}",
+                          **self.inner.to_dict()}}
+
+    @classmethod
+    def from_dict(cls, d):
+        import importlib
+        inner = dict(d["inner"])
+        mod, _, name = inner.pop("class").rpartition(".")
+        return cls(getattr(importlib.import_module(mod), name).from_dict(inner), d["speed"])
+
+    def __reduce__(self):
+        return (ElasticBelow, (self.inner, self.speed))
