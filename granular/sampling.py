@@ -281,7 +281,9 @@ class Results:
 # --------------------------------------------------------------------------
 
 def scene_to_toml_text(scene):
-    """TOML text of a scene, via ``Scene.to_toml(path)``."""
+    """TOML text of a scene (``Scene.to_toml_str()``, else via ``to_toml(path)``)."""
+    if hasattr(scene, "to_toml_str"):
+        return scene.to_toml_str()
     fd, tmp = tempfile.mkstemp(suffix=".toml")
     os.close(fd)
     try:
@@ -296,6 +298,8 @@ def scene_from_toml_text(text):
     """A Scene from TOML text, via ``Scene.from_toml(path)``."""
     from .scene import Scene
 
+    if hasattr(Scene, "from_toml_str"):
+        return Scene.from_toml_str(text)
     fd, tmp = tempfile.mkstemp(suffix=".toml")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
@@ -631,8 +635,8 @@ class ToySimulation:
     collisions_per_particle / (total collision rate per particle).
     """
 
-    def __init__(self, n=(300, 200), diameters=(5e-3, 4e-3), masses=(1e-3, 5e-4),
-                 temperatures=(2e-5, 1e-5), radius=0.04, flow=0.05, roll_height=0.02,
+    def __init__(self, n=(300, 200), diameters=(2e-3, 1.6e-3), masses=(1e-5, 5e-6),
+                 temperatures=(6e-7, 4e-7), radius=0.04, flow=0.1, roll_height=0.01,
                  rates=None, energies=None, seed=0, g=9.81, c=0.91):
         self.rng = np.random.default_rng(seed)
         self.n = np.asarray(n, dtype=np.int64)
@@ -723,6 +727,6 @@ class ToySimulation:
 def synthetic_results(n_samples=200, seed=0, snapshot_every=None, **toy_kwargs):
     """Results of :func:`sample_run` on a :class:`ToySimulation` (for tests and demos)."""
     sim = ToySimulation(seed=seed, **toy_kwargs)
-    grid = obs.Grid(sim.radius, r_bins=12, z_max=0.03, z_bins=30)
+    grid = obs.Grid(sim.radius, r_bins=12, z_max=0.04, z_bins=32)
     proto = Protocol(equilibrate=10, sample_every=10, sample=10 * n_samples)
     return sample_run(sim, proto, grid, snapshot_every=snapshot_every)
