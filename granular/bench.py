@@ -1,0 +1,166 @@
+"""Speed benchmark: ``python -m granular.bench`` (or ``granular bench``).
+
+Prints one JSON object per line with ``scene``, ``n``, ``packing_fraction``,
+``events``, ``collisions`` (pair, wall and base impacts; cell crossings are
+events, not collisions), ``seconds``, ``events_per_s``, ``collisions_per_s``
+and the event mix.  Scenes:
+
+* ``paper``: the paper's vibrated mixture n1 = 525, n2 = 270 (study A), after
+  an equilibration, on the saw-tooth base;
+* ``box``: elastic hard spheres in a periodic box at packing fraction 0.3 and
+  0.5 for N = 1 000, 10 000, 100 000 (lattice start, melted first);
+* ``cost``: what a scene pays for what it does not use (no gravity, no base,
+  one species) against the same scene with them (issue "model no more").
+
+Speeds are measured in one process, one core, back to back: compare them as
+ratios within a run, not across machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from .scene import Box, Restitution, Scene, Species, RandomInitial, paper_scene
+
+__all__ = ["box_scene", "bench_scene", "main"]
+
+
+def box_scene(n: int, packing_fraction: float, seed: int = 1, restitution: float = 1.0,
+              diameter: float = 1.0) -> Scene:
+    """Monodisperse hard spheres (unit diameter and mass) in a cubic periodic box."""
+    L = (n * math.pi * diameter ** 3 / 6.0 / packing_fraction) ** (1.0 / 3.0)
+    return Scene(
+        species=(Species("sphere", diameter=diameter, count=n, mass=1.0),),
+        restitution=Restitution(pair=((restitution,),), wall=(1.0,), base=(1.0,)),
+        container=Box(lengths=(L, L, L), periodic=(True, True, True)),
+        gravity=(0.0, 0.0, 0.0),
+        initial=RandomInitial(seed=seed, speed=1.0, placement="lattice"),
+        stabilisers=_no_stabilisers(),
+    )
+
+
+def _no_stabilisers():
+    from .scene import Stabilisers
+    return Stabilisers(wall_speed=None, base_rest_speed=None)
+
+
+def bench_scene(name: str, scene: Scene, *, warm_collisions: float, collisions: float,
+                min_seconds: float = 0.0, packing_fraction: float | None = None) -> dict:
+    """Equilibrate ``warm_collisions`` per particle, then time ``collisions``
+    per particle (extended until ``min_seconds`` of wall time)."""
+    from .simulation import Simulation
+
+    t_build = time.perf_counter()
+    sim = Simulation(scene)
+    build = time.perf_counter() - t_build
+    if warm_collisions:
+        sim.run(collisions_per_particle=warm_collisions)
+    c0 = dict(sim.counters)
+    w = 0.0
+    while True:
+        st = sim.run(collisions_per_particle=collisions)
+        w += st.wall_seconds
+        if w >= min_seconds:
+            break
+    c1 = sim.counters
+    d = {k: c1[k] - c0[k] for k in ("events", "pair", "wall", "base", "cell", "stale", "recheck",
+                                     "wall_stabiliser", "base_stabiliser", "collisions")}
+    if packing_fraction is None:
+        packing_fraction = float(scene.particle_volume / scene.container.volume) \
+            if isinstance(scene.container, Box) else float("nan")
+    return {
+        "scene": name,
+        "n": scene.n_particles,
+        "packing_fraction": round(packing_fraction, 6) if packing_fraction == packing_fraction else None,
+        "events": d["events"],
+        "collisions": d["collisions"],
+        "seconds": round(w, 4),
+        "events_per_s": round(d["events"] / w, 1),
+        "collisions_per_s": round(d["collisions"] / w, 1),
+        "pair": d["pair"], "wall": d["wall"], "base": d["base"], "cell": d["cell"],
+        "stale": d["stale"], "recheck": d["recheck"],
+        "wall_stabiliser": d["wall_stabiliser"], "base_stabiliser": d["base_stabiliser"],
+        "simulated_seconds": round(c1["simulated_time"] - c0["simulated_time"], 6),
+        "build_seconds": round(build, 3),
+    }
+
+
+def _paper(args) -> list[dict]:
+    sc = paper_scene(n1=525, n2=270, seed=args.seed)
+    return [bench_scene("paper_A_525_270", sc, warm_collisions=args.paper_warm,
+                        collisions=args.paper_collisions, min_seconds=args.min_seconds)]
+
+
+def _box(args) -> list[dict]:
+    out = []
+    for eta in args.eta:
+        for n in args.n:
+            per = args.box_collisions if n <= 10_000 else max(2.0, args.box_collisions / 10)
+            out.append(bench_scene(f"box_elastic_eta{eta}", box_scene(n, eta, seed=args.seed),
+                                   warm_collisions=args.box_warm, collisions=per,
+                                   min_seconds=args.min_seconds, packing_fraction=eta))
+            print(json.dumps(out[-1]), flush=True)
+    return []
+
+
+def _cost(args) -> list[dict]:
+    """Pay only for what you use: the same homogeneous gas with and without
+    gravity, and with one species against two identical ones."""
+    from .scene import Box as B
+    out = []
+    n, eta = 4000, 0.3
+    base = box_scene(n, eta, seed=args.seed)
+    L = base.container.lengths
+    variants = {
+        "no_gravity_one_species": base,
+        "gravity_along_z": base.evolve(gravity=(0.0, 0.0, -1e-9)),
+        "two_identical_species": base.evolve(
+            species=(Species("a", diameter=1.0, count=n // 2, mass=1.0),
+                     Species("b", diameter=1.0, count=n - n // 2, mass=1.0)),
+            restitution=Restitution(pair=((1.0, 1.0), (1.0, 1.0)), wall=(1.0, 1.0), base=(1.0, 1.0))),
+    }
+    for name, sc in variants.items():
+        out.append(bench_scene(f"cost_{name}", sc, warm_collisions=args.box_warm,
+                               collisions=args.box_collisions, min_seconds=args.min_seconds,
+                               packing_fraction=eta))
+        print(json.dumps(out[-1]), flush=True)
+    return []
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="granular bench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("which", nargs="*", default=["paper", "box"],
+                   choices=["paper", "box", "cost", "all"], help="benchmarks to run")
+    p.add_argument("--n", type=int, nargs="+", default=[1000, 10_000, 100_000])
+    p.add_argument("--eta", type=float, nargs="+", default=[0.3, 0.5])
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--paper-warm", type=float, default=500.0, help="equilibration, collisions/particle")
+    p.add_argument("--paper-collisions", type=float, default=2000.0)
+    p.add_argument("--box-warm", type=float, default=20.0)
+    p.add_argument("--box-collisions", type=float, default=100.0)
+    p.add_argument("--min-seconds", type=float, default=2.0)
+    p.add_argument("--quick", action="store_true", help="small sizes and short runs (smoke test)")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.n = [1000]
+        args.paper_warm, args.paper_collisions = 20.0, 50.0
+        args.box_warm, args.box_collisions, args.min_seconds = 5.0, 10.0, 0.0
+    which = set(args.which)
+    if "all" in which:
+        which = {"paper", "box", "cost"}
+    for name, fn in (("paper", _paper), ("box", _box), ("cost", _cost)):
+        if name in which:
+            for row in fn(args):
+                print(json.dumps(row), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
