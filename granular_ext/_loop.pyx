@@ -412,21 +412,66 @@ cdef class Engine:
     cdef void _scan_cells(self, int i, int* ix, double* sx, int nx, int* iy, double* sy,
                           int ny, int* iz, double* sz, int nz, double* best,
                           int* partner) noexcept:
-        cdef Particle* a = &self.P[i]
+        # hot loop: everything in locals so the compiler keeps it in registers
+        cdef Particle* P = self.P
+        cdef int* head = self.head
+        cdef int* cnext = self.cnext
+        cdef Particle* a = &P[i]
         cdef Particle* b
-        cdef double T = a.t, tc
-        cdef int u, w, z, j
+        cdef double T = a.t, dt, tb = best[0], c, bb, aa, disc, sig
+        cdef double ax = a.p[0], ay = a.p[1], az = a.p[2]
+        cdef double avx = a.v[0], avy = a.v[1], avz = a.v[2], ar = a.r
+        cdef double gx = self.g[0], gy = self.g[1], gz = self.g[2]
+        cdef double dx, dy, dz, dvx, dvy, dvz, ox, oy, oz
+        cdef bint has_g = self.has_g
+        cdef int u, w, z, j, pbest = partner[0]
+        cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1], base_z, base_y
         for z in range(nz):
+            base_z = n01 * iz[z]
             for w in range(ny):
+                base_y = base_z + n0 * iy[w]
                 for u in range(nx):
-                    j = self.head[self._cell_index(ix[u], iy[w], iz[z])]
+                    ox = ax - sx[u]
+                    oy = ay - sy[w]
+                    oz = az - sz[z]
+                    j = head[base_y + ix[u]]
                     while j >= 0:
-                        if j != i:
-                            tc = self._pair_time(a, &self.P[j], sx[u], sy[w], sz[z], T)
-                            if tc < best[0]:
-                                best[0] = tc
-                                partner[0] = j
-                        j = self.cnext[j]
+                        b = &P[j]
+                        dt = T - b.t
+                        if has_g:
+                            dx = ox - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
+                            dy = oy - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
+                            dz = oz - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
+                            dvx = avx - (b.v[0] + gx * dt)
+                            dvy = avy - (b.v[1] + gy * dt)
+                            dvz = avz - (b.v[2] + gz * dt)
+                        else:
+                            dx = ox - (b.p[0] + b.v[0] * dt)
+                            dy = oy - (b.p[1] + b.v[1] * dt)
+                            dz = oz - (b.p[2] + b.v[2] * dt)
+                            dvx = avx - b.v[0]
+                            dvy = avy - b.v[1]
+                            dvz = avz - b.v[2]
+                        bb = dx * dvx + dy * dvy + dz * dvz
+                        if bb < 0.0 and j != i:
+                            sig = ar + b.r
+                            c = dx * dx + dy * dy + dz * dz - sig * sig
+                            if c <= 0.0:
+                                # touching or overlapping by rounding, approaching
+                                if T < tb:
+                                    tb = T
+                                    pbest = j
+                            else:
+                                aa = dvx * dvx + dvy * dvy + dvz * dvz
+                                disc = bb * bb - aa * c
+                                if disc > 0.0:
+                                    dt = T + c / (-bb + sqrt(disc))
+                                    if dt < tb:
+                                        tb = dt
+                                        pbest = j
+                        j = cnext[j]
+        best[0] = tb
+        partner[0] = pbest
 
     cdef int _predict_boundaries(self, int i) except -1:
         cdef Particle* q = &self.P[i]
