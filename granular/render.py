@@ -1,0 +1,984 @@
+"""Off-screen 3-D rendering of granular states: PNG snapshots and movies.
+
+Everything heavy (pyvista / VTK, imageio, h5py, tqdm) is imported lazily
+inside functions, so ``import granular.render`` is cheap and works where
+pyvista is not installed; a render requested without it raises
+:class:`RenderUnavailableError` (a :class:`granular.GranularError` and an
+:class:`ImportError`) that says ``pip install granular-edmd[render]``.
+
+No display is ever needed: VTK renders off-screen through EGL (or OSMesa)
+with Mesa's software rasteriser.  On Debian the system packages are
+``libegl1 libegl-mesa0 libgl1-mesa-dri`` (see ``docs`` / the CI script).
+
+Main entry points
+-----------------
+``Renderer``          a reusable scene (plotter, sphere glyphs, container,
+                      base, text) updated in place frame after frame.
+``render_snapshot``   one-shot PNG / image of a state.
+``MovieWriter``       MP4 (imageio-ffmpeg) or GIF writer of RGB frames.
+``write_movie``       iterator of frames -> movie file, with a progress bar.
+``render_movie``      movie (or one frame) from a run's HDF5 ``/snapshots``.
+``capture``           movie captured while a ``Simulation`` runs, one frame
+                      every ``interval`` simulated seconds.
+
+Geometry conventions follow docs/architecture.md: a ``Cylinder`` has its axis
+along z through x = y = 0 and the base at ``z = base_height``; a ``Box``
+occupies ``[0, L)`` per axis.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import GranularError, ValidationError
+
+__all__ = [
+    "RenderUnavailableError",
+    "Renderer",
+    "render_snapshot",
+    "MovieWriter",
+    "write_movie",
+    "render_movie",
+    "capture",
+    "read_snapshots",
+    "Snapshots",
+    "CAMERAS",
+    "SPECIES_COLORS",
+]
+
+#: camera presets accepted by ``Renderer(camera=...)``
+CAMERAS = ("oblique", "side", "top", "cutaway")
+
+#: categorical colours of species 0, 1, 2, ... (RGB in [0, 1]; tab10-like,
+#: chosen to be far apart in hue so that shading never confuses them)
+SPECIES_COLORS = (
+    (0.84, 0.15, 0.16),  # red
+    (0.12, 0.47, 0.71),  # blue
+    (0.17, 0.63, 0.17),  # green
+    (1.00, 0.50, 0.05),  # orange
+    (0.58, 0.40, 0.74),  # purple
+    (0.55, 0.34, 0.29),  # brown
+    (0.89, 0.47, 0.76),  # pink
+    (0.50, 0.50, 0.50),  # grey
+    (0.74, 0.74, 0.13),  # olive
+    (0.09, 0.75, 0.81),  # cyan
+)
+
+_INSTALL_HINT = "pip install granular-edmd[render]"
+
+
+class RenderUnavailableError(GranularError, ImportError):
+    """A render was requested but pyvista / VTK (or imageio) is missing."""
+
+
+# --------------------------------------------------------------------------
+# lazy imports
+# --------------------------------------------------------------------------
+
+def _choose_offscreen_backend():
+    """Pick VTK's off-screen window class before VTK creates one.
+
+    Without a display VTK 9.4+ first tries X (printing a warning), then EGL,
+    then OSMesa.  We go straight to EGL or OSMesa when their libraries load.
+    An explicit ``VTK_DEFAULT_OPENGL_WINDOW`` set by the user wins.
+    """
+    if os.environ.get("VTK_DEFAULT_OPENGL_WINDOW"):
+        return
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return
+    import ctypes
+
+    for lib, window in (("libEGL.so.1", "vtkEGLRenderWindow"),
+                        ("libOSMesa.so.8", "vtkOSOpenGLRenderWindow"),
+                        ("libOSMesa.so", "vtkOSOpenGLRenderWindow")):
+        try:
+            ctypes.CDLL(lib)
+        except OSError:
+            continue
+        os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = window
+        return
+
+
+def _pyvista():
+    """Import pyvista (off-screen) or raise RenderUnavailableError."""
+    _choose_offscreen_backend()
+    try:
+        import pyvista
+    except ImportError as exc:  # also covers sys.modules['pyvista'] = None
+        raise RenderUnavailableError(
+            f"rendering needs pyvista and VTK, which could not be imported ({exc}); "
+            f"install them with: {_INSTALL_HINT}"
+        ) from exc
+    pyvista.OFF_SCREEN = True
+    return pyvista
+
+
+def _vtk():
+    _pyvista()
+    from pyvista import _vtk as vtk  # the subset of vtkmodules pyvista loads
+
+    return vtk
+
+
+def _imageio():
+    try:
+        import imageio.v2 as imageio
+    except ImportError as exc:
+        raise RenderUnavailableError(
+            f"movies need imageio and imageio-ffmpeg ({exc}); install them with: {_INSTALL_HINT}"
+        ) from exc
+    return imageio
+
+
+def _progress(iterable, total=None, desc=None, enabled=True):
+    if not enabled:
+        return iterable
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:
+        return iterable
+    return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
+
+
+# --------------------------------------------------------------------------
+# the renderer
+# --------------------------------------------------------------------------
+
+def _as_rgb(color):
+    """Any pyvista / matplotlib colour spec -> (r, g, b) floats."""
+    if isinstance(color, str):
+        pv = _pyvista()
+        return tuple(float(c) for c in pv.Color(color).float_rgb)
+    c = tuple(float(x) for x in color)[:3]
+    if max(c) > 1.0:
+        c = tuple(x / 255.0 for x in c)
+    return c
+
+
+class Renderer:
+    """A reusable off-screen scene of spheres in a container.
+
+    Parameters
+    ----------
+    container_radius : float, optional
+        Radius of the cylinder (axis z through the origin).  Give either this
+        or ``box``.
+    height : float, optional
+        Drawn height of the cylinder (or of the box if ``box`` has no Lz worth
+        drawing).  ``None``: taken from the first state rendered
+        (highest sphere top x 1.1).
+    box : (Lx, Ly, Lz), optional
+        A box container ``[0, L)`` per axis; its outline is drawn.
+    size : (width, height) in pixels.
+    color_by : "species" (categorical colours) or "speed" (colour map + bar).
+    camera : "oblique", "side", "top", "cutaway", or a (position, focal point,
+        view up) triple of 3-vectors.
+    cutaway : bool
+        Hide the front half (y > centre) of the container and every sphere
+        whose centre is there, so the interior shows.  Implied by
+        ``camera="cutaway"``.
+    antialias : "fxaa" (default; cheap post-pass), "ssaa" (super-sampling, ~2x
+        slower), "msaa" (4 samples; slow in software GL) or None.
+    background : colour of the background.
+    sphere_resolution : theta / phi resolution of the sphere glyph.
+    species_colors : sequence of colours, one per species (default
+        ``SPECIES_COLORS``).
+    cmap, speed_range : colour map and (vmin, vmax) of the speed colouring;
+        ``speed_range=None`` fixes it from the first state rendered.
+    container_style : "surface" (translucent) or "outline".
+    container_opacity : opacity of the translucent cylinder.
+    show_base : draw the base as a disc (cylinder) or a plate (box) at its
+        current height.
+    show_text : draw the time / base-phase overlay when they are given.
+    """
+
+    def __init__(self, container_radius=None, height=None, *, box=None, size=(800, 600),
+                 color_by="species", camera="oblique", cutaway=False, antialias="fxaa",
+                 background="white", sphere_resolution=16, species_colors=None,
+                 cmap="viridis", speed_range=None, container_style="surface",
+                 container_opacity=0.15, show_base=True, show_text=True, font_size=14,
+                 text_color=None):
+        if (container_radius is None) == (box is None):
+            raise ValidationError("container", (container_radius, box),
+                                  "give exactly one of container_radius (cylinder) or box=(Lx, Ly, Lz)")
+        if container_radius is not None and not container_radius > 0:
+            raise ValidationError("container_radius", container_radius, "must be > 0")
+        if box is not None:
+            box = tuple(float(x) for x in box)
+            if len(box) != 3 or min(box) <= 0:
+                raise ValidationError("box", box, "must be three positive lengths (Lx, Ly, Lz)")
+        if height is not None and not height > 0:
+            raise ValidationError("height", height, "must be > 0 or None")
+        if color_by not in ("species", "speed"):
+            raise ValidationError("color_by", color_by, "one of 'species', 'speed'")
+        if isinstance(camera, str) and camera not in CAMERAS:
+            raise ValidationError("camera", camera, f"one of {CAMERAS} or (position, focal_point, view_up)")
+        if antialias not in ("ssaa", "fxaa", "msaa", None, "none"):
+            raise ValidationError("antialias", antialias, "one of 'ssaa', 'fxaa', 'msaa', None")
+        if container_style not in ("surface", "outline"):
+            raise ValidationError("container_style", container_style, "one of 'surface', 'outline'")
+        size = tuple(int(s) for s in size)
+        if len(size) != 2 or min(size) < 16:
+            raise ValidationError("size", size, "(width, height) in pixels, each >= 16")
+
+        self.radius = None if container_radius is None else float(container_radius)
+        self.box = box
+        self.height = None if height is None else float(height)
+        self.size = size
+        self.color_by = color_by
+        self.camera = camera
+        self.cutaway = bool(cutaway) or camera == "cutaway"
+        self.antialias = None if antialias == "none" else antialias
+        self.background = background
+        self.sphere_resolution = int(sphere_resolution)
+        self.species_colors = tuple(_as_rgb(c) for c in (species_colors or SPECIES_COLORS))
+        self.cmap = cmap
+        self.speed_range = None if speed_range is None else tuple(float(v) for v in speed_range)
+        self.container_style = container_style
+        self.container_opacity = float(container_opacity)
+        self.show_base = bool(show_base)
+        self.show_text = bool(show_text)
+        self.font_size = int(font_size)
+        self.text_color = text_color
+        self._plotter = None
+
+    # -- construction ---------------------------------------------------------
+
+    @classmethod
+    def from_scene(cls, scene, height=None, **kwargs):
+        """A renderer for ``scene.container`` (a Cylinder or a Box)."""
+        container = getattr(scene, "container", scene)
+        if hasattr(container, "radius"):
+            return cls(container.radius, height, **kwargs)
+        if hasattr(container, "lengths"):
+            return cls(box=container.lengths, height=height, **kwargs)
+        raise ValidationError("scene.container", container, "a Cylinder (radius) or a Box (lengths)")
+
+    @property
+    def plotter(self):
+        """The underlying ``pyvista.Plotter`` (built on the first render)."""
+        return self._plotter
+
+    def _centre_xy(self):
+        if self.box is not None:
+            return 0.5 * self.box[0], 0.5 * self.box[1]
+        return 0.0, 0.0
+
+    def _build(self, height):
+        pv = _pyvista()
+        vtk = _vtk()
+        self.height = float(height)
+        p = pv.Plotter(off_screen=True, window_size=list(self.size))
+        p.set_background(self.background)
+        self._plotter = p
+        text_rgb = _as_rgb(self.text_color) if self.text_color is not None else (
+            (0.0, 0.0, 0.0) if np.mean(_as_rgb(self.background)) > 0.5 else (1.0, 1.0, 1.0))
+        self._text_rgb = text_rgb
+
+        # spheres: one vtkGlyph3D over a point set whose arrays are updated in place
+        self._points = pv.PolyData(np.zeros((1, 3)))
+        self._n = -1
+        sphere = vtk.vtkSphereSource()
+        sphere.SetRadius(1.0)
+        sphere.SetThetaResolution(max(self.sphere_resolution, 4))
+        sphere.SetPhiResolution(max(self.sphere_resolution // 2 + 2, 4))
+        glyph = vtk.vtkGlyph3D()
+        glyph.SetInputData(self._points)
+        glyph.SetSourceConnection(sphere.GetOutputPort())
+        glyph.SetScaleModeToScaleByScalar()
+        glyph.SetScaleFactor(1.0)
+        glyph.OrientOff()
+        glyph.SetColorModeToColorByScalar()
+        self._glyph = glyph
+        mapper = vtk.vtkPolyDataMapper()
+        mapper.SetInputConnection(glyph.GetOutputPort())
+        mapper.SetScalarModeToUsePointFieldData()
+        mapper.ScalarVisibilityOn()
+        if self.color_by == "species":
+            mapper.SetColorModeToDirectScalars()
+            mapper.SelectColorArray("rgb")
+        else:
+            lut = pv.LookupTable(cmap=self.cmap)
+            self._lut = lut
+            mapper.SetLookupTable(lut)
+            mapper.SetColorModeToMapScalars()
+            mapper.SelectColorArray("speed")
+            mapper.SetUseLookupTableScalarRange(True)
+        self._mapper = mapper
+        actor = vtk.vtkActor()
+        actor.SetMapper(mapper)
+        prop = actor.GetProperty()
+        prop.SetInterpolationToPhong()
+        prop.SetSpecular(0.3)
+        prop.SetSpecularPower(30.0)
+        p.add_actor(actor, reset_camera=False, name="spheres")
+        self._sphere_actor = actor
+
+        # container
+        cx, cy = self._centre_xy()
+        if self.box is None:
+            R, H = self.radius, self.height
+            if self.container_style == "surface":
+                wall = pv.Cylinder(center=(0.0, 0.0, H / 2), direction=(0, 0, 1), radius=R,
+                                   height=H, resolution=96, capping=False)
+                wall = wall.triangulate()
+                if self.cutaway:
+                    wall = wall.clip(normal=(0, 1, 0), origin=(0, 0, 0), invert=True)
+                p.add_mesh(wall, color="lightsteelblue", opacity=self.container_opacity,
+                           smooth_shading=True, name="container", reset_camera=False)
+                rim = pv.merge([
+                    _circle(pv, R, 0.0, self.cutaway), _circle(pv, R, H, self.cutaway)])
+                p.add_mesh(rim, color="slategray", line_width=2, name="rim", reset_camera=False)
+            else:
+                rim = [_circle(pv, R, 0.0, self.cutaway), _circle(pv, R, H, self.cutaway)]
+                ang = (0.0, math.pi / 2, math.pi, 3 * math.pi / 2)
+                if self.cutaway:
+                    ang = (math.pi, 3 * math.pi / 2, 2 * math.pi)
+                for a in ang:
+                    rim.append(pv.Line((R * math.cos(a), R * math.sin(a), 0.0),
+                                       (R * math.cos(a), R * math.sin(a), H)))
+                p.add_mesh(pv.merge(rim), color="slategray", line_width=2, name="container",
+                           reset_camera=False)
+            if self.show_base:
+                disc = pv.Disc(center=(0, 0, 0), inner=0.0, outer=R, normal=(0, 0, 1), c_res=96)
+                if self.cutaway:
+                    disc = disc.clip(normal=(0, 1, 0), origin=(0, 0, 0), invert=True)
+                self._base_actor = p.add_mesh(disc, color="gray", name="base",
+                                              reset_camera=False)
+        else:
+            Lx, Ly, Lz = self.box
+            ytop = cy if self.cutaway else Ly
+            outline = pv.Box(bounds=(0, Lx, 0, ytop, 0, Lz)).outline()
+            p.add_mesh(outline, color="slategray", line_width=2, name="container",
+                       reset_camera=False)
+            if self.show_base:
+                plate = pv.Plane(center=(cx, ytop / 2, 0), direction=(0, 0, 1),
+                                 i_size=Lx, j_size=ytop)
+                self._base_actor = p.add_mesh(plate, color="gray", name="base",
+                                              reset_camera=False)
+
+        # colour bar for speed
+        if self.color_by == "speed":
+            bar = vtk.vtkScalarBarActor()
+            bar.SetLookupTable(self._lut)
+            bar.SetTitle("speed\n(m/s)")
+            bar.SetNumberOfLabels(5)
+            bar.SetOrientationToVertical()
+            bar.SetPosition(0.86, 0.1)
+            bar.SetWidth(0.1)
+            bar.SetHeight(0.8)
+            for tp in (bar.GetTitleTextProperty(), bar.GetLabelTextProperty()):
+                tp.SetColor(*text_rgb)
+                tp.ShadowOff()
+                tp.ItalicOff()
+                tp.BoldOff()
+            bar.SetUnconstrainedFontSize(True)
+            bar.GetTitleTextProperty().SetFontSize(self.font_size)
+            bar.GetLabelTextProperty().SetFontSize(self.font_size)
+            p.renderer.AddViewProp(bar)
+            self._bar = bar
+
+        # text overlay (time stamp, base phase)
+        text = vtk.vtkTextActor()
+        text.SetInput("")
+        tp = text.GetTextProperty()
+        tp.SetFontSize(self.font_size)
+        tp.SetColor(*text_rgb)
+        tp.SetFontFamilyToCourier()
+        tp.SetVerticalJustificationToTop()
+        text.SetPosition(8, self.size[1] - 8)
+        p.renderer.AddViewProp(text)
+        self._text = text
+
+        self._set_camera()
+        p.render_window.SetMultiSamples(0)  # pyvista's theme default is 8x MSAA: costly in software GL
+        if self.antialias == "msaa":
+            p.render_window.SetMultiSamples(4)
+        elif self.antialias == "ssaa":
+            p.enable_anti_aliasing("ssaa")
+        elif self.antialias == "fxaa":
+            # pyvista swaps FXAA for SSAA on EGL / OSMesa builds; VTK's own FXAA pass works there
+            p.renderer.SetUseFXAA(True)
+
+    def _set_camera(self):
+        p = self._plotter
+        cx, cy = self._centre_xy()
+        if self.box is None:
+            zc = 0.5 * self.height
+            extent = math.sqrt((2 * self.radius) ** 2 + self.height ** 2)
+        else:
+            zc = 0.5 * self.box[2]
+            extent = math.sqrt(sum(b * b for b in self.box))
+        focal = (cx, cy, zc)
+        aspect = self.size[0] / self.size[1]
+        cam = p.camera
+        dist = 2.2 * extent + 1e-12
+        if isinstance(self.camera, str):
+            if self.camera == "top":
+                pos = (cx, cy, zc + dist)
+                up = (0.0, 1.0, 0.0)
+            elif self.camera == "side":
+                pos = (cx, cy + dist, zc)
+                up = (0.0, 0.0, 1.0)
+            else:  # oblique, cutaway: from the +y side, above
+                d = np.array([0.55, 1.0, 0.6])
+                d = d / np.linalg.norm(d) * dist
+                pos = (cx + d[0], cy + d[1], zc + d[2])
+                up = (0.0, 0.0, 1.0)
+            cam.focal_point = focal
+            cam.position = pos
+            cam.up = up
+            if self.camera == "top":
+                # parallel projection: world (x, y) maps linearly onto pixels
+                cam.parallel_projection = True
+                if self.box is None:
+                    hx = hy = self.radius
+                else:
+                    hx, hy = 0.5 * self.box[0], 0.5 * self.box[1]
+                cam.parallel_scale = 1.05 * max(hy, hx / aspect)
+                cam.clipping_range = (dist - zc - 1.0 * extent, dist + zc + 1.0 * extent)
+            else:
+                cam.parallel_projection = False
+                cam.view_angle = 30.0
+                p.reset_camera_clipping_range()
+                # zoom so that the container fills the view
+                p.renderer.ResetCamera(*self._bounds())
+                cam.zoom(1.15 if self.camera == "side" else 1.3)
+        else:
+            pos, fp, up = (tuple(float(x) for x in v) for v in self.camera)
+            cam.position, cam.focal_point, cam.up = pos, fp, up
+            p.renderer.ResetCameraClippingRange()
+
+    def _bounds(self):
+        if self.box is None:
+            R, H = self.radius, self.height
+            return (-R, R, -R, R, 0.0, H)
+        Lx, Ly, Lz = self.box
+        return (0.0, Lx, 0.0, Ly, 0.0, Lz)
+
+    # -- per frame -------------------------------------------------------------
+
+    def _colors(self, species):
+        s = np.asarray(species, dtype=np.int64)
+        table = np.asarray(self.species_colors)
+        rgb = table[np.mod(s, len(table))]
+        return np.ascontiguousarray((rgb * 255).round().astype(np.uint8))
+
+    def update(self, positions, radii, species, velocities=None, base_height=0.0, time=None,
+               base_phase=None, text=None):
+        """Put a state into the scene (no rendering)."""
+        positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+        n = len(positions)
+        radii = np.broadcast_to(np.asarray(radii, dtype=float), (n,))
+        species = np.broadcast_to(np.asarray(species), (n,))
+        if self._plotter is None:
+            height = self.height
+            if height is None:
+                if self.box is not None:
+                    height = self.box[2]
+                else:
+                    top = float(np.max(positions[:, 2] + radii)) if n else 1.0
+                    height = 1.1 * max(top, 0.0) or 2.0 * self.radius
+            self._build(height)
+        speed = None
+        if self.color_by == "speed":
+            if velocities is None:
+                raise ValidationError("velocities", None, "needed when color_by='speed'")
+            speed = np.linalg.norm(np.asarray(velocities, dtype=float).reshape(-1, 3), axis=1)
+            if self.speed_range is None:
+                vmax = float(np.max(speed)) if n else 1.0
+                self.speed_range = (0.0, vmax if vmax > 0 else 1.0)
+            self._lut.scalar_range = self.speed_range
+
+        if self.cutaway and n:
+            keep = positions[:, 1] <= self._centre_xy()[1]
+            positions, radii, species = positions[keep], radii[keep], species[keep]
+            if speed is not None:
+                speed = speed[keep]
+            n = len(positions)
+
+        pd = self._points
+        if n == 0:  # an empty point set still needs a point: hide it with radius 0
+            positions, radii = np.zeros((1, 3)), np.zeros(1)
+            species = np.zeros(1, dtype=int)
+            speed = None if speed is None else np.zeros(1)
+        if len(positions) != self._n:
+            pd.points = np.array(positions, dtype=np.float64)  # new size: new arrays
+            self._n = len(positions)
+            pd.point_data["radius"] = np.array(radii, dtype=np.float64)
+            pd.point_data.set_array(self._colors(species), "rgb")
+            if speed is not None:
+                pd.point_data["speed"] = np.array(speed, dtype=np.float64)
+            pd.point_data.active_scalars_name = "radius"
+        else:  # same size: overwrite in place
+            pd.points[:] = positions
+            pd.point_data["radius"][:] = radii
+            pd.point_data["rgb"][:] = self._colors(species)
+            if speed is not None:
+                pd.point_data["speed"][:] = speed
+            pd.GetPoints().Modified()
+            for name in ("radius", "rgb", "speed"):
+                arr = pd.GetPointData().GetArray(name)
+                if arr is not None:
+                    arr.Modified()
+        pd.Modified()
+
+        if self.show_base and getattr(self, "_base_actor", None) is not None:
+            self._base_actor.SetPosition(0.0, 0.0, float(base_height))
+        if self.show_text:
+            if text is None:
+                parts = []
+                if time is not None:
+                    parts.append(f"t = {float(time):.4f} s")
+                if base_phase is not None:
+                    parts.append(f"base phase = {float(base_phase) % 1.0:.3f}")
+                text = "\n".join(parts)
+            self._text.SetInput(text)
+
+    def render(self, positions, radii, species, velocities=None, base_height=0.0, time=None,
+               base_phase=None, path=None, text=None):
+        """Render a state; return the image as an (H, W, 3) uint8 array.
+
+        ``positions`` (N, 3), ``radii`` (N,) or scalar, ``species`` (N,) ints,
+        ``velocities`` (N, 3) (needed for ``color_by='speed'``),
+        ``base_height`` the current z of the base, ``time`` and ``base_phase``
+        (fraction of a period) for the text overlay.  ``path``: also write
+        the image there (PNG).
+        """
+        self.update(positions, radii, species, velocities, base_height, time, base_phase, text)
+        self._plotter.render()  # screenshot() alone re-uses the first rendered image
+        img = self._plotter.screenshot(return_img=True)
+        img = np.ascontiguousarray(img[..., :3])
+        if path is not None:
+            write_png(img, path)
+        return img
+
+    def project(self, points):
+        """World points (M, 3) -> pixel coordinates (M, 2) as (column, row from the top)."""
+        if self._plotter is None:
+            raise GranularError("project() needs a rendered frame first")
+        ren = self._plotter.renderer
+        out = []
+        H = self.size[1]
+        for x, y, z in np.asarray(points, dtype=float).reshape(-1, 3):
+            ren.SetWorldPoint(x, y, z, 1.0)
+            ren.WorldToDisplay()
+            dx, dy, _ = ren.GetDisplayPoint()
+            out.append((dx, H - 1 - dy))
+        return np.asarray(out)
+
+    def close(self):
+        if self._plotter is not None:
+            self._plotter.close()
+            self._plotter = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _circle(pv, R, z, half=False, n=96):
+    t = np.linspace(math.pi if half else 0.0, 2 * math.pi, n + 1)
+    pts = np.column_stack([R * np.cos(t), R * np.sin(t), np.full_like(t, z)])
+    return pv.lines_from_points(pts)
+
+
+def write_png(img, path):
+    """Write an (H, W, 3) uint8 image as PNG (Pillow, or imageio, or VTK)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        from PIL import Image
+
+        Image.fromarray(np.asarray(img, dtype=np.uint8)).save(path)
+    except ImportError:
+        _imageio().imwrite(path, img)
+    return path
+
+
+def render_snapshot(positions, radii, species, *, container_radius=None, height=None, box=None,
+                    velocities=None, base_height=0.0, time=None, base_phase=None, path=None,
+                    **options):
+    """One-shot render of a state; returns the (H, W, 3) image (and writes ``path``)."""
+    r = Renderer(container_radius, height, box=box, **options)
+    try:
+        return r.render(positions, radii, species, velocities, base_height, time, base_phase, path)
+    finally:
+        r.close()
+
+
+# --------------------------------------------------------------------------
+# movies
+# --------------------------------------------------------------------------
+
+class MovieWriter:
+    """Write RGB frames to an MP4 (H.264 via imageio-ffmpeg) or GIF file.
+
+    >>> with MovieWriter("out.mp4", fps=30) as w:
+    ...     w.append(img)
+    """
+
+    def __init__(self, path, fps=30, quality=8, loop=0):
+        if not fps > 0:
+            raise ValidationError("fps", fps, "must be > 0")
+        self.path = Path(path)
+        self.fps = float(fps)
+        self.format = self.path.suffix.lower().lstrip(".")
+        if self.format not in ("mp4", "gif", "mkv", "mov", "avi", "webm"):
+            raise ValidationError("movie path", str(path), "must end in .mp4 or .gif (or .mkv/.mov/.avi/.webm)")
+        imageio = _imageio()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.frames = 0
+        if self.format == "gif":
+            self._writer = None
+            self._gif_frames = []
+            self._loop = loop
+        else:
+            try:
+                import imageio_ffmpeg  # noqa: F401
+            except ImportError as exc:
+                raise RenderUnavailableError(
+                    f"MP4 movies need imageio-ffmpeg ({exc}); install it with: {_INSTALL_HINT}") from exc
+            self._writer = imageio.get_writer(
+                str(self.path), format="FFMPEG", mode="I", fps=self.fps, codec="libx264",
+                quality=quality, pixelformat="yuv420p", macro_block_size=2)
+
+    def append(self, img):
+        img = np.asarray(img, dtype=np.uint8)[..., :3]
+        if self.format != "gif":
+            h, w = img.shape[:2]
+            if h % 2 or w % 2:  # yuv420p needs even sizes: pad by one pixel
+                img = np.pad(img, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+            self._writer.append_data(img)
+        else:
+            self._gif_frames.append(img)
+        self.frames += 1
+
+    def close(self):
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        elif self.format == "gif" and self._gif_frames is not None:
+            from PIL import Image
+
+            frames = [Image.fromarray(f) for f in self._gif_frames]
+            if frames:
+                # GIF delays are in 1/100 s: Pillow takes milliseconds
+                frames[0].save(self.path, save_all=True, append_images=frames[1:],
+                               duration=int(round(1000.0 / self.fps)), loop=self._loop,
+                               optimize=False, disposal=1)
+            self._gif_frames = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def write_movie(frames, path, fps=30, total=None, progress=True, desc="render"):
+    """Write an iterable of (H, W, 3) images to ``path``; returns the frame count."""
+    if total is None and hasattr(frames, "__len__"):
+        total = len(frames)
+    with MovieWriter(path, fps=fps) as w:
+        for img in _progress(frames, total=total, desc=desc, enabled=progress and (total or 0) > 1):
+            w.append(img)
+    return w.frames
+
+
+# --------------------------------------------------------------------------
+# HDF5 snapshots
+# --------------------------------------------------------------------------
+
+class Snapshots:
+    """A small, tolerant reader of a run file's ``/snapshots`` group.
+
+    Attributes: ``time`` (T,), ``species`` (N,), ``radii`` (N,),
+    ``base_height`` (T,), ``container`` ({"radius": R} or {"lengths": L} or
+    {}), ``drive`` ({"frequency", "phase"} or {}); ``frame(k)`` returns a
+    dict of positions / velocities / base_height / time / base_phase.
+    """
+
+    def __init__(self, path):
+        import h5py
+
+        self.path = str(path)
+        try:
+            self._file = h5py.File(self.path, "r")
+        except OSError as exc:
+            from .errors import CorruptFileError
+
+            raise CorruptFileError(f"cannot open run file {self.path}: {exc}") from exc
+        f = self._file
+        if "snapshots" not in f:
+            self.close()
+            from .errors import CorruptFileError
+
+            raise CorruptFileError(f"{self.path} has no /snapshots group (was the run sampled with snapshots?)")
+        g = f["snapshots"]
+        self._g = g
+        self.positions = g["positions"]
+        T, N = self.positions.shape[:2]
+        self.velocities = g["velocities"] if "velocities" in g else None
+        self.time = np.asarray(g["time"][()], dtype=float) if "time" in g else np.arange(T, dtype=float)
+        self.species = (np.asarray(g["species"][()], dtype=np.int64) if "species" in g
+                        else np.zeros(N, dtype=np.int64))
+        self.radii = (np.asarray(g["radii"][()], dtype=float) if "radii" in g else None)
+        self.base_height = (np.asarray(g["base_height"][()], dtype=float) if "base_height" in g
+                            else np.zeros(T))
+        self.container, self.drive = {}, {}
+        toml_text = None
+        if "scene" in f:
+            toml_text = f["scene"].attrs.get("toml")
+        if toml_text is not None:
+            if isinstance(toml_text, bytes):
+                toml_text = toml_text.decode()
+            self.container, self.drive, radii = _parse_scene_toml(str(toml_text), self.species)
+            if self.radii is None and radii is not None:
+                self.radii = radii
+        if self.radii is None:
+            raise ValidationError("snapshots/radii", None, "run file has no radii (neither /snapshots/radii nor a scene)")
+        self.radii = np.broadcast_to(self.radii, (N,))
+
+    def __len__(self):
+        return int(self.positions.shape[0])
+
+    @property
+    def n_particles(self):
+        return int(self.positions.shape[1])
+
+    def base_phase(self, t):
+        nu = self.drive.get("frequency")
+        if nu is None:
+            return None
+        return (float(nu) * float(t) + float(self.drive.get("phase", 0.0))) % 1.0
+
+    def frame(self, k):
+        k = int(k)
+        if k < 0:
+            k += len(self)
+        if not 0 <= k < len(self):
+            raise ValidationError("frame", k, f"must be in [0, {len(self)})")
+        t = float(self.time[k])
+        return {
+            "positions": np.asarray(self.positions[k], dtype=float),
+            "velocities": None if self.velocities is None else np.asarray(self.velocities[k], dtype=float),
+            "radii": self.radii,
+            "species": self.species,
+            "base_height": float(self.base_height[k]),
+            "time": t,
+            "base_phase": self.base_phase(t),
+        }
+
+    def top(self, indices):
+        """Highest sphere top over the given frames (for the drawn height)."""
+        idx = sorted(set(int(i) for i in indices))
+        if len(idx) > 64:
+            idx = idx[:: max(1, len(idx) // 64)]
+        z = np.asarray(self.positions[idx, :, 2], dtype=float)
+        return float(np.max(z + self.radii[None, :]))
+
+    def max_speed(self, indices):
+        if self.velocities is None:
+            return None
+        idx = sorted(set(int(i) for i in indices))
+        if len(idx) > 64:
+            idx = idx[:: max(1, len(idx) // 64)]
+        v = np.asarray(self.velocities[idx], dtype=float)
+        s = np.linalg.norm(v, axis=-1)
+        return float(np.percentile(s, 99.5)) if s.size else None
+
+    def close(self):
+        f = getattr(self, "_file", None)
+        if f is not None:
+            f.close()
+            self._file = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def read_snapshots(path):
+    """Open a run file's snapshots (see :class:`Snapshots`)."""
+    return Snapshots(path)
+
+
+def _parse_scene_toml(text, species):
+    """Container, drive and per-particle radii from a scene TOML, tolerantly."""
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        try:
+            import tomli as tomllib
+        except ImportError:
+            return {}, {}, None
+    try:
+        d = tomllib.loads(text)
+    except Exception:
+        return {}, {}, None
+    container, drive, radii = {}, {}, None
+
+    def walk(node, key=""):
+        nonlocal container, drive
+        if isinstance(node, dict):
+            k = key.lower()
+            if not container and "radius" in node and ("container" in k or "cylinder" in k
+                                                       or node.get("kind", node.get("type", "")).lower() == "cylinder"):
+                container = {"radius": float(node["radius"])}
+            if not container and "lengths" in node:
+                container = {"lengths": tuple(float(x) for x in node["lengths"])}
+            if not drive and "frequency" in node and "amplitude" in node:
+                drive = {"frequency": float(node["frequency"]), "phase": float(node.get("phase", 0.0))}
+            for kk, v in node.items():
+                walk(v, str(kk))
+        elif isinstance(node, list):
+            for v in node:
+                walk(v, key)
+
+    walk(d)
+    if not container and isinstance(d.get("container"), dict) and "radius" in d["container"]:
+        container = {"radius": float(d["container"]["radius"])}
+    sp = d.get("species")
+    if isinstance(sp, list) and sp and all(isinstance(s, dict) and "diameter" in s for s in sp):
+        diam = np.array([float(s["diameter"]) for s in sp])
+        if species is not None and len(species) and int(np.max(species)) < len(diam):
+            radii = 0.5 * diam[np.asarray(species, dtype=np.int64)]
+    return container, drive, radii
+
+
+def _renderer_for(snaps, indices, height=None, container_radius=None, box=None, **options):
+    if container_radius is None and box is None:
+        if "radius" in snaps.container:
+            container_radius = snaps.container["radius"]
+        elif "lengths" in snaps.container:
+            box = snaps.container["lengths"]
+        else:  # infer a cylinder around the particles
+            k = indices[0]
+            p = np.asarray(snaps.positions[k], dtype=float)
+            container_radius = float(np.max(np.hypot(p[:, 0], p[:, 1]) + snaps.radii)) * 1.02
+    if height is None and box is None:
+        height = 1.1 * max(snaps.top(indices), 0.0) or 2.0 * container_radius
+    if options.get("color_by") == "speed" and options.get("speed_range") is None:
+        vmax = snaps.max_speed(indices)
+        if vmax:
+            options["speed_range"] = (0.0, vmax)
+    return Renderer(container_radius, height, box=box, **options)
+
+
+def _select(n, frames=None, start=None, stop=None, stride=1):
+    if frames is not None:
+        idx = [int(k) + (n if int(k) < 0 else 0) for k in np.atleast_1d(frames)]
+    else:
+        idx = list(range(n))[slice(start, stop, stride or 1)]
+    for k in idx:
+        if not 0 <= k < n:
+            raise ValidationError("frame", k, f"must be in [0, {n})")
+    if not idx:
+        raise ValidationError("frames", (start, stop, stride), "select no snapshot")
+    return idx
+
+
+def render_movie(h5path, movie, *, fps=30, frames=None, start=None, stop=None, stride=1,
+                 progress=True, height=None, container_radius=None, box=None, **options):
+    """Render the snapshots of a run file into ``movie`` (.mp4 or .gif).
+
+    ``frames`` (indices) or ``start:stop:stride`` select the snapshots;
+    other keyword arguments go to :class:`Renderer`.  Returns the frame count.
+    """
+    with Snapshots(h5path) as snaps:
+        idx = _select(len(snaps), frames, start, stop, stride)
+        r = _renderer_for(snaps, idx, height, container_radius, box, **options)
+        try:
+            def gen():
+                for k in idx:
+                    fr = snaps.frame(k)
+                    yield r.render(fr["positions"], fr["radii"], fr["species"], fr["velocities"],
+                                   fr["base_height"], fr["time"], fr["base_phase"])
+
+            return write_movie(gen(), movie, fps=fps, total=len(idx), progress=progress)
+        finally:
+            r.close()
+
+
+def render_frame(h5path, k=-1, path=None, *, height=None, container_radius=None, box=None, **options):
+    """Render snapshot ``k`` of a run file; returns the image (and writes ``path``)."""
+    with Snapshots(h5path) as snaps:
+        idx = _select(len(snaps), [k])
+        r = _renderer_for(snaps, idx, height, container_radius, box, **options)
+        try:
+            fr = snaps.frame(idx[0])
+            return r.render(fr["positions"], fr["radii"], fr["species"], fr["velocities"],
+                            fr["base_height"], fr["time"], fr["base_phase"], path=path)
+        finally:
+            r.close()
+
+
+# --------------------------------------------------------------------------
+# capture during a run
+# --------------------------------------------------------------------------
+
+def _drive_of(sim):
+    scene = getattr(sim, "scene", None)
+    base = getattr(scene, "base", None)
+    nu = getattr(base, "frequency", None)
+    if nu is None:
+        return None
+    return float(nu), float(getattr(base, "phase", 0.0) or 0.0)
+
+
+def capture(sim, path, interval, frames, *, fps=30, renderer=None, height=None, progress=True,
+            **options):
+    """Run ``sim`` and film it: one frame every ``interval`` simulated seconds.
+
+    Frame 0 is the current state; before each later frame
+    ``sim.run(time=interval)`` advances the simulation, so ``frames`` frames
+    cover ``(frames - 1) * interval`` seconds.  ``renderer``: a
+    :class:`Renderer` to reuse, else one is built from ``sim.scene`` and
+    ``options``.  Returns the number of frames written.
+    """
+    if not interval > 0:
+        raise ValidationError("interval", interval, "must be > 0 (simulated seconds between frames)")
+    frames = int(frames)
+    if frames < 1:
+        raise ValidationError("frames", frames, "must be >= 1")
+    own = renderer is None
+    if own:
+        scene = getattr(sim, "scene", None)
+        if scene is None:
+            raise ValidationError("renderer", None, "needed when sim has no .scene")
+        if height is None and not hasattr(getattr(scene, "container", None), "lengths"):
+            p = np.asarray(sim.positions)
+            top = float(np.max(p[:, 2] + np.asarray(sim.radii))) if len(p) else 0.0
+            height = 1.5 * max(top, 0.0) or None
+        renderer = Renderer.from_scene(scene, height=height, **options)
+    drive = _drive_of(sim)
+
+    def gen():
+        for k in range(frames):
+            if k:
+                sim.run(time=interval)
+            t = float(sim.time)
+            phase = None if drive is None else (drive[0] * t + drive[1]) % 1.0
+            yield renderer.render(sim.positions, sim.radii, sim.species, sim.velocities,
+                                  float(getattr(sim, "base_height", 0.0) or 0.0), t, phase)
+
+    try:
+        return write_movie(gen(), path, fps=fps, total=frames, progress=progress, desc="capture")
+    finally:
+        if own:
+            renderer.close()
