@@ -43,6 +43,8 @@ __all__ = [
     "MovieWriter",
     "write_movie",
     "render_movie",
+    "render_frame",
+    "write_png",
     "capture",
     "read_snapshots",
     "Snapshots",
