@@ -299,8 +299,9 @@ def _array_n3(field: str) -> Callable[[Any], np.ndarray]:
 
 
 def _short(value: Any) -> Any:
+    """The value itself if its repr is short, else a truncated repr string."""
     s = repr(value)
-    return s if len(s) <= 80 else s[:77] + "..."
+    return value if len(s) <= 80 else s[:77] + "..."
 
 
 # --------------------------------------------------------------------------- serialisation helpers
@@ -454,7 +455,7 @@ class Species(_Serial):
     def __attrs_post_init__(self) -> None:
         if (self._mass is None) == (self.density is None):
             both = self._mass is not None
-            raise _err("mass" if both else "mass/density",
+            raise _err("mass",
                        {"mass": self._mass, "density": self.density},
                        "exactly one of mass (kg) or density (kg/m^3)",
                        "both were given" if both else "neither was given")
@@ -807,14 +808,14 @@ class Scene:
             if bad.any():
                 i = int(np.flatnonzero(bad)[0])
                 raise _err(f"{field}[{i}]", tuple(pos[i].tolist()),
-                           f"inside the cylinder: sqrt(x^2 + y^2) <= R - r = {c.radius - radii[i]!r}",
-                           f"particle {i} has sqrt(x^2 + y^2) = {rho[i]!r}")
+                           f"inside the cylinder: sqrt(x^2 + y^2) <= R - r = {float(c.radius - radii[i])!r}",
+                           f"particle {i} has sqrt(x^2 + y^2) = {float(rho[i])!r}")
             if bt is not None:
                 bad = pos[:, 2] < bt + radii - tol
                 if bad.any():
                     i = int(np.flatnonzero(bad)[0])
                     raise _err(f"{field}[{i}]", tuple(pos[i].tolist()),
-                               f"above the base: z >= base top + r = {bt + radii[i]!r}",
+                               f"above the base: z >= base top + r = {float(bt + radii[i])!r}",
                                f"particle {i}")
             return
         for ax in range(3):
@@ -831,7 +832,7 @@ class Scene:
             if bad.any():
                 i = int(np.flatnonzero(bad)[0])
                 raise _err(f"{field}[{i}]", tuple(pos[i].tolist()), allowed,
-                           f"particle {i} (radius {radii[i]!r}) is outside the box")
+                           f"particle {i} (radius {float(radii[i])!r}) is outside the box")
 
     # ------------------------------------------------------------ derived quantities
 
@@ -1063,10 +1064,12 @@ class Scene:
             lo, hi, rc = self._species_region(r)
             region_vol = (math.pi * rc ** 2 if rc is not None else (hi[0] - lo[0]) * (hi[1] - lo[1])) \
                 * max(hi[2] - lo[2], r)
-            cap = max(64, int(0.05 * region_vol / sp.volume))
-            got: list[np.ndarray] = []
+            cap = max(64, int(0.15 * region_vol / sp.volume))
+            got: list[np.ndarray] = []  # accepted batches of this species
             n_got = 0
-            own_tree = None
+            main_tree, n_main = None, 0  # tree of got[:n_main_batches]
+            n_main_batches = 0
+            pend_tree = None  # tree of the batches after those
             acc = 1.0
             tried = 0
             while n_got < need:
@@ -1080,14 +1083,11 @@ class Scene:
                         f"{self.n_particles} particles after {tried} candidates (fill packing fraction "
                         f"{self.fill_packing_fraction():.3f}); use placement='lattice' or more room")
                 cand = _sample(rng, k, lo, hi, rc, periodic)
-                ok = np.ones(k, bool)
-                for tree, rt in trees:
-                    d, _ = tree.query(cand, k=1, distance_upper_bound=r + rt)
-                    ok &= d >= r + rt
-                if own_tree is not None:
-                    d, _ = own_tree.query(cand, k=1, distance_upper_bound=2 * r)
-                    ok &= d >= 2 * r
-                cand = cand[ok]
+                for tree, rt in [*trees, (main_tree, r), (pend_tree, r)]:
+                    if tree is None or len(cand) == 0:
+                        continue
+                    d, _ = tree.query(cand, k=1, distance_upper_bound=r + rt, workers=-1)
+                    cand = cand[d >= r + rt]
                 if len(cand) > 1:
                     pairs = cKDTree(cand, boxsize=boxsize).query_pairs(2 * r, output_type="ndarray")
                     if len(pairs):
@@ -1096,11 +1096,17 @@ class Scene:
                         cand = cand[keep]
                 acc = max(len(cand) / k, 1e-4)
                 cand = cand[: need - n_got]
-                if len(cand):
-                    got.append(cand)
-                    n_got += len(cand)
-                    own = np.concatenate(got)
-                    own_tree = cKDTree(own, boxsize=boxsize)
+                if len(cand) == 0:
+                    continue
+                got.append(cand)
+                n_got += len(cand)
+                n_pend = n_got - n_main
+                if n_got == need or n_pend > max(0.25 * n_main, 1000):
+                    main_tree = cKDTree(np.concatenate(got), boxsize=boxsize)
+                    n_main, n_main_batches, pend_tree = n_got, len(got), None
+                else:
+                    pend_tree = cKDTree(np.concatenate(got[n_main_batches:]), boxsize=boxsize)
+            own_tree = main_tree
             placed[s] = np.concatenate(got)
             trees.append((own_tree, r))
         return np.concatenate([placed[s] for s in range(self.n_species)])
@@ -1369,23 +1375,25 @@ def _fcc_sites(lo, hi, periodic, rc, n, dmax, rng) -> np.ndarray | None:
     if found is None or found[1] <= dmax * (1 + 1e-9):
         return None
     m, nn = found
-    jitter = 0.25 * (nn - dmax)
+    jitter = 0.25 * min(nn - dmax, dmax)  # "tiny": at most a quarter of the gap or of d
     for _ in range(60):
         lo2 = np.array(lo, float)
         hi2 = np.array(hi, float)
+        amp = np.full(3, jitter / math.sqrt(3.0))  # per-axis jitter amplitude
         for a in range(3):
             if not periodic[a] and hi[a] - lo[a] > 2 * jitter:
                 lo2[a] += jitter
                 hi2[a] -= jitter
-            elif not periodic[a]:
+            elif not periodic[a]:  # too thin to jitter: a single plane, no jitter along a
                 lo2[a] = hi2[a] = 0.5 * (lo[a] + hi[a])
+                amp[a] = 0.0
         rc2 = None if rc is None else rc - jitter  # x, y extents already shrunk to +-rc2
         h = [_axis(lo2[a], hi2[a], periodic[a], m[a])[1] for a in range(3)]
         nn2 = _fcc_nn(h, m, periodic)
         pts = _fcc_grid(lo2, hi2, periodic, rc2, m)
         if len(pts) >= n and nn2 - 2 * jitter > dmax * (1 + 1e-9):
             if jitter > 0:
-                pts = pts + rng.uniform(-1, 1, size=pts.shape) * (jitter / math.sqrt(3.0))
+                pts = pts + rng.uniform(-1, 1, size=pts.shape) * amp
                 for a in range(3):
                     if periodic[a]:
                         L = hi[a] - lo[a]
