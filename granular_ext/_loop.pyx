@@ -328,20 +328,43 @@ cdef class Engine:
 
     cdef void _predict_crossing(self, int i) noexcept:
         cdef Particle* q = &self.P[i]
-        cdef double best = INFINITY, tau, a, bound
+        cdef double best = INFINITY, tau, a, v, x, lo
         cdef int k, c, best_dir = -1
+        cdef bint inner_hi, inner_lo
         for k in range(3):
-            a = 0.5 * self.g[k] if self.has_g else 0.0
             c = self.cc[3 * i + k]
-            if c < self.nc[k] - 1 or self.per[k]:
-                bound = self.clo[k] + (c + 1) * self.cl[k]
-                tau = first_contact(bound - q.p[k], -q.v[k], -a)
+            inner_hi = c < self.nc[k] - 1 or self.per[k]
+            inner_lo = c > 0 or self.per[k]
+            if not (inner_hi or inner_lo):
+                continue
+            lo = self.clo[k] + c * self.cl[k]
+            x = q.p[k]
+            v = q.v[k]
+            a = 0.5 * self.g[k] if self.has_g else 0.0
+            if a == 0.0:
+                # straight flight: only the face ahead can be crossed
+                if v > 0.0 and inner_hi:
+                    tau = (lo + self.cl[k] - x) / v
+                    if tau < 0.0:
+                        tau = 0.0
+                    if tau < best:
+                        best = tau
+                        best_dir = 2 * k + 1
+                elif v < 0.0 and inner_lo:
+                    tau = (x - lo) / (-v)
+                    if tau < 0.0:
+                        tau = 0.0
+                    if tau < best:
+                        best = tau
+                        best_dir = 2 * k
+                continue
+            if inner_hi and (v > 0.0 or a > 0.0):
+                tau = first_contact(lo + self.cl[k] - x, -v, -a)
                 if tau < best:
                     best = tau
                     best_dir = 2 * k + 1
-            if c > 0 or self.per[k]:
-                bound = self.clo[k] + c * self.cl[k]
-                tau = first_contact(q.p[k] - bound, q.v[k], a)
+            if inner_lo and (v < 0.0 or a < 0.0):
+                tau = first_contact(x - lo, v, a)
                 if tau < best:
                     best = tau
                     best_dir = 2 * k
