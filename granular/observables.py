@@ -263,8 +263,11 @@ def block_average(samples, axis=0, min_blocks=4):
     each halving) and the naive standard error ``sqrt(var_k / (n_k - 1))`` is
     computed.  The plateau is picked per element with the criterion of Lee et
     al. (PRE 83, 066706, 2011): the smallest block size B with
-    ``B^3 > 2 N (se_B / se_0)^4``; if no level qualifies the largest error
-    among levels with at least ``min_blocks`` blocks is taken (conservative).
+    ``B^3 > 2 N (se_B / se_0)^4``; if no level qualifies, the coarsest level
+    is taken.  Only levels
+    with at least ``min_blocks`` blocks are considered, and the error
+    returned is the largest over the levels up to the chosen one (a guard
+    against a chance dip of a few-block estimate).
 
     Returns ``(mean, stderr, n_blocks)``: the mean over all samples, the
     standard error and the number of blocks of the chosen level (arrays of
@@ -296,15 +299,17 @@ def block_average(samples, axis=0, min_blocks=4):
         bsize = 2.0 ** np.arange(L)
         ratio = se_levels / se_levels[0]
         crit = bsize.reshape((L,) + (1,) * len(out_shape)) ** 3 > 2.0 * n * ratio ** 4
-        crit &= (n_levels >= 2).reshape((L,) + (1,) * len(out_shape))
+        allowed = (n_levels >= min(min_blocks, n_levels[0])).reshape((L,) + (1,) * len(out_shape))
+        crit &= allowed
         has = crit.any(axis=0)
         first = np.argmax(crit, axis=0)
-        # fallback: largest error among levels with enough blocks
-        allowed = (n_levels >= min(min_blocks, n_levels[0])).reshape((L,) + (1,) * len(out_shape))
-        masked = np.where(allowed, np.nan_to_num(se_levels, nan=-np.inf), -np.inf)
-        fallback = np.argmax(masked, axis=0)
-        choice = np.where(has, first, fallback)
-        se = np.take_along_axis(se_levels, choice[None], axis=0)[0]
+        # fallback: the last level with enough blocks
+        n_allowed = int(np.count_nonzero(n_levels >= min(min_blocks, n_levels[0])))
+        choice = np.where(has, first, n_allowed - 1)
+        # never below the error of a finer level (guards against a chance dip of
+        # the few-block estimate): running maximum up to the chosen level
+        run_max = np.maximum.accumulate(np.nan_to_num(se_levels, nan=-np.inf), axis=0)
+        se = np.take_along_axis(run_max, choice[None], axis=0)[0]
         # a constant element (se_0 = 0) has zero error
         se = np.where(se_levels[0] == 0, 0.0, se)
         se = np.where(np.isfinite(se_levels[0]), se, np.nan)
