@@ -43,7 +43,7 @@ import math
 import numbers
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, ClassVar, Iterator, Literal
+from typing import Any, Callable, ClassVar, Literal
 
 import attrs
 import numpy as np
@@ -411,7 +411,7 @@ class _Serial:
         return out
 
     def _encode(self, key: str, v: Any) -> Any:
-        if v is None:
+        if v is None:  # TOML has no null: a None that means "off" (Stabilisers) is written false
             return False
         return _plain(v, key)
 
@@ -644,6 +644,15 @@ class GivenInitial(_Serial):
             raise _err("velocities", f"array of shape {self.velocities.shape}",
                        f"the shape of positions, {self.positions.shape}")
 
+    def __getstate__(self) -> dict:
+        return {"positions": self.positions, "velocities": self.velocities}
+
+    def __setstate__(self, state: dict) -> None:
+        for key in ("positions", "velocities"):
+            a = np.array(state[key], dtype=np.float64, copy=True)
+            a.setflags(write=False)
+            object.__setattr__(self, key, a)
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GivenInitial):
             return NotImplemented
@@ -865,8 +874,9 @@ class Scene:
 
     @property
     def max_diameter(self) -> float:
-        return max(s.diameter for s in self.species if s.count > 0) if self.n_particles else \
-            max(s.diameter for s in self.species)
+        """Largest diameter of the species present (count > 0)."""
+        present = [s.diameter for s in self.species if s.count > 0]
+        return max(present or [s.diameter for s in self.species])
 
     @property
     def base_top(self) -> float | None:
@@ -1106,9 +1116,8 @@ class Scene:
                     n_main, n_main_batches, pend_tree = n_got, len(got), None
                 else:
                     pend_tree = cKDTree(np.concatenate(got[n_main_batches:]), boxsize=boxsize)
-            own_tree = main_tree
             placed[s] = np.concatenate(got)
-            trees.append((own_tree, r))
+            trees.append((main_tree, r))
         return np.concatenate([placed[s] for s in range(self.n_species)])
 
     def _place_lattice(self, rng: np.random.Generator) -> np.ndarray:

@@ -389,7 +389,7 @@ def test_auto_switches_to_lattice():
     s = paper_scene().evolve(initial=RandomInitial(fill_height=0.008))
     assert s.placement() == "lattice" and s.fill_packing_fraction() > 0.25
     pos, _ = s.initial_state()
-    assert_inside(s, pos) or True
+    assert_inside(s, pos)
     assert pos[:, 2].max() <= 0.008 and min_gap(pos, s.radii) > 0
 
 
@@ -399,6 +399,18 @@ def test_monolayer_lattice_in_cylinder():
     pos, _ = s.initial_state()
     assert_inside(s, pos)
     assert np.ptp(pos[:, 2]) < 1e-6 and min_gap(pos, s.radii) > 0
+
+
+def test_pickle_round_trip():
+    import pickle
+    s = paper_scene(n1=5, n2=5)
+    pos, vel = s.initial_state()
+    g = s.evolve(initial=GivenInitial(pos, vel), rule=DummyRule(0.5))
+    for scene in (s, g):
+        back = pickle.loads(pickle.dumps(scene))
+        assert back == scene and back.digest() == scene.digest()
+    back = pickle.loads(pickle.dumps(g))
+    assert not back.initial.positions.flags.writeable and hash(back) == hash(g)
 
 
 def test_given_initial_returns_copies():

@@ -33,7 +33,7 @@ def raises_on(d: dict, field: str) -> ValidationError:
         Scene.from_dict(d)
     msg = str(info.value)
     assert field in msg, (field, msg)
-    assert info.value.field.startswith(field.split("=")[0]) or field in info.value.field
+    assert info.value.field.startswith(field), (field, info.value.field)
     assert "is invalid" in msg
     return info.value
 
