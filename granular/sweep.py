@@ -1,0 +1,654 @@
+"""Parameter sweeps on dask.distributed with a result cache keyed by scene digest.
+
+A sweep is a list of :class:`Job` (a scene, a :class:`granular.sampling.Protocol`
+and the sampling grid).  :func:`run_sweep` looks every job up in the cache
+directory first (one HDF5 run file per job, named by :attr:`Job.key`, the
+sha256 of the scene digest + protocol + grid + cache version), runs the
+missing ones on a dask cluster -- longest first -- and writes each finished
+run atomically (:func:`granular.io.write_run`) as soon as it comes back, so
+an interrupted sweep resumes where it stopped.  Identical jobs (the same
+scene twice) run once.
+
+Where the jobs run (``workers`` / ``scheduler``):
+
+* ``scheduler="tcp://host:8786"``: an existing dask scheduler;
+* ``workers=None``: a LocalCluster with one single-threaded worker process per core;
+* ``workers=N > 0``: a LocalCluster of N such workers;
+* ``workers=0``: in this process, one job after the other (no dask at all).
+
+Results travel back to the client (pickled :class:`Results`), so remote
+workers need no shared file system; only the client writes the cache.
+
+The ``granular sweep`` command builds jobs from a scene TOML file and a grid
+of scene parameters (see :func:`parse_param`, :func:`load_grid_file`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import itertools
+import json
+import math
+import os
+import re
+import sys
+import time as _time
+from pathlib import Path
+
+import attrs
+
+from .errors import GranularError, ValidationError
+
+__all__ = ["Job", "PointResult", "SweepResult", "run_sweep", "default_cache_dir", "parse_scheduler",
+           "parse_param", "parse_value", "set_path", "apply_params", "expand_grid", "load_grid_file",
+           "add_parser", "run", "CACHE_VERSION"]
+
+#: bump when the meaning of a cached run file changes (invalidates every cache entry)
+CACHE_VERSION = 1
+
+
+def default_cache_dir():
+    """``$GRANULAR_CACHE``, else ``$XDG_CACHE_HOME/granular``, else ``~/.cache/granular``."""
+    env = os.environ.get("GRANULAR_CACHE")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    return base / "granular"
+
+
+# --------------------------------------------------------------------------
+# jobs
+# --------------------------------------------------------------------------
+
+def _grid_dict(r_bins, z_bins, z_max):
+    return {"r_bins": int(r_bins), "z_bins": int(z_bins), "z_max": None if z_max is None else float(z_max)}
+
+
+@attrs.frozen
+class Job:
+    """One run of a sweep: ``scene`` sampled with ``protocol`` on a (r_bins x z_bins) grid.
+
+    ``label``: a name for tables and progress; ``tags``: free metadata
+    (e.g. the study and parameter value), stored in the run file's meta;
+    ``cost``: relative expected run time used to order submissions (None:
+    particles x collisions per particle of the protocol).
+    """
+
+    scene: object
+    protocol: object
+    r_bins: int = 20
+    z_bins: int = 60
+    z_max: float | None = None
+    label: str = ""
+    tags: dict = attrs.field(factory=dict, eq=False, hash=False)
+    cost: float | None = attrs.field(default=None, eq=False, hash=False)
+
+    @property
+    def key(self):
+        """Cache key: sha256 of scene digest, protocol, grid and CACHE_VERSION."""
+        payload = {"scene": self.scene.digest(), "protocol": self.protocol.to_dict(),
+                   "grid": _grid_dict(self.r_bins, self.z_bins, self.z_max), "cache_version": CACHE_VERSION}
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+    def cache_path(self, cache_dir):
+        return Path(cache_dir) / f"run-{self.key[:24]}.h5"
+
+    def estimated_cost(self):
+        if self.cost is not None:
+            return float(self.cost)
+        amounts = [self.protocol.phase(p) for p in ("equilibrate", "sample")]
+        cpp = sum(a for a, u in amounts if u == "collisions") or 1.0
+        return float(self.scene.n_particles) * cpp
+
+
+@attrs.define
+class PointResult:
+    """A finished (or failed) job: ``path`` of its cache file, ``run`` (a
+    :class:`granular.io.RunFile`, None on failure), ``cached`` (True if it was
+    already in the cache), ``wall_seconds`` (of the run, 0 if cached),
+    ``error`` (text, or None)."""
+
+    job: Job
+    path: Path
+    run: object = None
+    cached: bool = False
+    wall_seconds: float = 0.0
+    error: str | None = None
+
+    @property
+    def ok(self):
+        return self.run is not None
+
+    @property
+    def results(self):
+        return None if self.run is None else self.run.results
+
+
+@attrs.define
+class SweepResult:
+    """Per input job (same order, duplicates share one run) a :class:`PointResult`."""
+
+    points: list
+    wall_seconds: float
+    n_run: int
+    n_cached: int
+    n_failed: int
+    where: str
+
+    def __iter__(self):
+        return iter(self.points)
+
+    def __len__(self):
+        return len(self.points)
+
+    def __getitem__(self, i):
+        return self.points[i]
+
+
+def _run_job(scene_toml, protocol_dict, grid, key, label, tags):
+    """Worker side: simulate one job, return its Results (picklable)."""
+    from .observables import Grid
+    from .sampling import Protocol, sample_run
+    from .scene import Scene
+    from .simulation import Simulation
+
+    t0 = _time.perf_counter()
+    scene = Scene.from_toml_str(scene_toml)
+    protocol = Protocol.from_dict(protocol_dict)
+    g = Grid.from_scene(scene, r_bins=grid["r_bins"], z_bins=grid["z_bins"], z_max=grid["z_max"])
+    sim = Simulation(scene)
+    res = sample_run(sim, protocol, g, scene=scene)
+    res.meta.update({"sweep_key": key, "sweep_label": label, "sweep_tags": tags,
+                     "job_wall_seconds": _time.perf_counter() - t0,
+                     "host": os.uname().nodename, "pid": os.getpid()})
+    return res
+
+
+def _read_cached(path, key):
+    """The RunFile at ``path`` if it is a valid run of ``key``, else None."""
+    from .errors import CorruptFileError
+    from .io import read_run
+
+    if not path.exists():
+        return None
+    try:
+        rf = read_run(path)
+    except (CorruptFileError, OSError):
+        return None
+    if rf.results.meta.get("sweep_key") != key:
+        return None
+    return rf
+
+
+_SCHEME_RE = re.compile(r"^(tcp|tls|inproc|ws|wss|ucx)://[^\s/:]+(:\d{1,5})?/?$")
+_HOSTPORT_RE = re.compile(r"^[A-Za-z0-9_.\-\[\]]+:\d{1,5}$")
+
+
+def parse_scheduler(address):
+    """Normalise a ``--scheduler`` value: ``tcp://host:port`` (or tls://, ws://, ...);
+    a bare ``host:port`` gets ``tcp://``; ``None``/"" gives None (local cluster).
+    Raises ValidationError for anything else."""
+    if address is None:
+        return None
+    a = str(address).strip()
+    if not a:
+        return None
+    if _HOSTPORT_RE.match(a):
+        a = "tcp://" + a
+    if not _SCHEME_RE.match(a):
+        raise ValidationError("--scheduler", address,
+                              "a dask scheduler address like tcp://host:8786 (or host:8786)")
+    port = a.rstrip("/").rsplit(":", 1)[-1]
+    if port.isdigit() and not (0 < int(port) < 65536):
+        raise ValidationError("--scheduler", address, "a port in 1..65535")
+    return a.rstrip("/")
+
+
+class _Executor:
+    """Runs jobs in-process (workers=0) or on dask; yields (index, Results or exception)."""
+
+    def __init__(self, workers=None, scheduler=None):
+        self.scheduler = parse_scheduler(scheduler)
+        self.workers = workers
+        self.client = self.cluster = None
+        if self.scheduler is None and workers == 0:
+            self.where = "in-process"
+            return
+        from distributed import Client, LocalCluster
+
+        if self.scheduler is not None:
+            self.client = Client(self.scheduler, timeout="30s")
+            self.where = f"scheduler {self.scheduler}"
+        else:
+            n = (os.cpu_count() or 1) if workers is None else int(workers)
+            if n < 0:
+                raise ValidationError("workers", workers, "an integer >= 0")
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                        dashboard_address=":0", memory_limit=0, silence_logs=40)
+            self.client = Client(self.cluster)
+            self.where = f"LocalCluster of {n} worker process{'es' if n != 1 else ''}"
+
+    def map(self, calls):
+        """calls: list of (index, args) in submission order."""
+        if self.client is None:
+            for idx, args in calls:
+                try:
+                    yield idx, _run_job(*args)
+                except Exception as e:  # noqa: BLE001 - reported per point
+                    yield idx, e
+            return
+        from distributed import as_completed
+
+        futures = {}
+        for prio, (idx, args) in enumerate(calls):
+            fut = self.client.submit(_run_job, *args, key=f"granular-{args[3][:16]}-{idx}",
+                                     priority=len(calls) - prio, pure=False)
+            futures[fut] = idx
+        for fut in as_completed(futures):
+            idx = futures[fut]
+            try:
+                yield idx, fut.result()
+            except Exception as e:  # noqa: BLE001
+                yield idx, e
+            finally:
+                fut.release()
+
+    def close(self):
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def run_sweep(jobs, cache_dir=None, workers=None, scheduler=None, progress=True, desc="points",
+              log=None):
+    """Run ``jobs`` (list of :class:`Job`), reusing cached runs; returns :class:`SweepResult`.
+
+    ``cache_dir``: default :func:`default_cache_dir`.  ``workers`` /
+    ``scheduler``: see the module docstring.  ``progress``: a tqdm bar of
+    finished points.  ``log``: callable(str) for one line per finished point.
+    """
+    from .io import write_run
+
+    t0 = _time.perf_counter()
+    cache = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    jobs = list(jobs)
+    keys = [j.key for j in jobs]
+    unique = {}
+    for i, k in enumerate(keys):
+        unique.setdefault(k, i)
+    done = {}
+    for k, i in unique.items():
+        path = jobs[i].cache_path(cache)
+        rf = _read_cached(path, k)
+        if rf is not None:
+            done[k] = PointResult(jobs[i], path, rf, cached=True)
+    todo = [(k, i) for k, i in unique.items() if k not in done]
+    todo.sort(key=lambda ki: -jobs[ki[1]].estimated_cost())
+    n_cached = len(done)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(unique), initial=n_cached, desc=desc, unit="point", file=sys.stderr)
+    n_failed = 0
+    where = "cache only"
+    if todo:
+        ex = _Executor(workers=workers, scheduler=scheduler)
+        where = ex.where
+        calls = []
+        for k, i in todo:
+            j = jobs[i]
+            calls.append((i, (j.scene.to_toml_str(), j.protocol.to_dict(),
+                              _grid_dict(j.r_bins, j.z_bins, j.z_max), k, j.label, dict(j.tags))))
+        try:
+            for i, res in ex.map(calls):
+                j, k = jobs[i], keys[i]
+                path = j.cache_path(cache)
+                if isinstance(res, BaseException):
+                    n_failed += 1
+                    done[k] = PointResult(j, path, None, error=f"{type(res).__name__}: {res}")
+                    msg = f"FAILED {j.label or k[:12]}: {type(res).__name__}: {res}"
+                else:
+                    write_run(path, res)
+                    from .io import read_run
+
+                    rf = read_run(path)
+                    w = float(res.meta.get("job_wall_seconds", 0.0))
+                    done[k] = PointResult(j, path, rf, cached=False, wall_seconds=w)
+                    ev = res.counters.get("events_per_s", float("nan"))
+                    msg = f"done {j.label or k[:12]}: {w:.1f} s, {ev:.3g} events/s -> {path.name}"
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix_str((j.label or k[:12])[:40])
+                if log is not None:
+                    log(msg)
+        finally:
+            ex.close()
+    if bar is not None:
+        bar.close()
+    points = [done[k] for k in keys]
+    return SweepResult(points, _time.perf_counter() - t0, len(todo) - n_failed, n_cached, n_failed, where)
+
+
+# --------------------------------------------------------------------------
+# parameter grids over any scene field
+# --------------------------------------------------------------------------
+
+_TOKEN_RE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]|(\.)")
+
+
+def _parse_path(path):
+    """'species[1].mass' -> ['species', 1, 'mass']."""
+    out, pos, expect_name = [], 0, True
+    s = path.strip()
+    if not s:
+        raise ValidationError("--param", path, "a dotted path like species[1].mass")
+    while pos < len(s):
+        m = _TOKEN_RE.match(s, pos)
+        if m is None:
+            raise ValidationError("--param", path, "a dotted path like species[1].mass or restitution.pair[0][1]")
+        name, idx, dot = m.groups()
+        if name is not None:
+            if not expect_name:
+                raise ValidationError("--param", path, "'.' between field names")
+            out.append(name)
+            expect_name = False
+        elif idx is not None:
+            if not out:
+                raise ValidationError("--param", path, "a field name before an index")
+            out.append(int(idx))
+        else:
+            if expect_name:
+                raise ValidationError("--param", path, "a field name after '.'")
+            expect_name = True
+        pos = m.end()
+    if expect_name:
+        raise ValidationError("--param", path, "no trailing '.'")
+    return out
+
+
+def parse_value(text):
+    """A scalar from the command line: JSON (numbers, true/false, null, "strings",
+    [lists]) or else the bare text as a string."""
+    t = text.strip()
+    try:
+        return json.loads(t)
+    except ValueError:
+        low = t.lower()
+        if low in ("none", "off"):
+            return None
+        if low in ("true", "false"):
+            return low == "true"
+        return t
+
+
+def _split_values(text):
+    parts, depth, cur = [], 0, ""
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        if ch == "," and depth == 0:
+            parts.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    parts.append(cur)
+    return [p for p in parts if p.strip()]
+
+
+_RANGE_RE = re.compile(r"^\s*(lin|log)space\(\s*([^,]+),\s*([^,]+),\s*(\d+)\s*\)\s*$")
+
+
+def parse_param(text):
+    """``PATH=V1,V2,...`` -> (PATH, [values]).
+
+    Values are JSON scalars (1e-5, 3, true, "name", null = off) separated by
+    commas, or ``linspace(a, b, n)`` / ``logspace(a, b, n)`` (a, b are the
+    end values themselves, not exponents).
+    """
+    if "=" not in text:
+        raise ValidationError("--param", text, "PATH=V1,V2,... e.g. species[1].mass=1e-5,2e-5")
+    path, _, vals = text.partition("=")
+    _parse_path(path)
+    m = _RANGE_RE.match(vals)
+    if m:
+        kind, a, b, n = m.group(1), float(m.group(2)), float(m.group(3)), int(m.group(4))
+        if n < 1:
+            raise ValidationError("--param", text, "n >= 1 in linspace/logspace")
+        if kind == "lin":
+            values = [a + (b - a) * k / (n - 1) for k in range(n)] if n > 1 else [a]
+        else:
+            if a <= 0 or b <= 0:
+                raise ValidationError("--param", text, "positive ends for logspace")
+            values = [math.exp(math.log(a) + (math.log(b) - math.log(a)) * k / (n - 1))
+                      for k in range(n)] if n > 1 else [a]
+        return path.strip(), values
+    values = [parse_value(v) for v in _split_values(vals)]
+    if not values:
+        raise ValidationError("--param", text, "at least one value after '='")
+    return path.strip(), values
+
+
+_EXCLUSIVE = {"mass": "density", "density": "mass"}
+
+
+def set_path(d, path, value):
+    """Set ``path`` (e.g. 'species[1].mass') in a scene dict (from Scene.to_dict()) in place.
+
+    Conveniences: setting a species' ``mass`` drops its ``density`` and vice
+    versa; ``restitution.pair[a][b]`` also sets ``[b][a]`` (the matrix is
+    symmetric); ``None`` for a Stabilisers field means off.
+    """
+    keys = _parse_path(path)
+    node = d
+    for i, k in enumerate(keys[:-1]):
+        try:
+            node = node[k]
+        except (KeyError, IndexError, TypeError):
+            where = ".".join(str(x) for x in keys[:i + 1])
+            raise ValidationError(f"--param {path}", value, f"an existing scene field ({where!r} not found)") from None
+    last = keys[-1]
+    if isinstance(last, int):
+        if not isinstance(node, list) or last >= len(node):
+            raise ValidationError(f"--param {path}", value, "an index inside the list")
+    elif not isinstance(node, dict):
+        raise ValidationError(f"--param {path}", value, "a field of a table")
+    if isinstance(last, str) and last in _EXCLUSIVE and isinstance(node, dict) and node.get("type") == "Species":
+        node.pop(_EXCLUSIVE[last], None)
+    if value is None and isinstance(node, dict) and node.get("type") == "Stabilisers":
+        value = False
+    node[last] = value
+    if len(keys) == 4 and keys[:2] == ["restitution", "pair"] and isinstance(keys[2], int):
+        a, b = keys[2], keys[3]
+        if b < len(d["restitution"]["pair"]) and a < len(d["restitution"]["pair"][b]):
+            d["restitution"]["pair"][b][a] = value
+    return d
+
+
+def apply_params(scene, params):
+    """A new Scene with ``params`` ({path: value}) applied to ``scene``."""
+    from .scene import Scene
+
+    d = scene.to_dict()
+    for path, value in params.items():
+        set_path(d, path, value)
+    return Scene.from_dict(d)
+
+
+def expand_grid(product=None, points=None):
+    """List of {path: value} points: the cartesian product of ``product``
+    ({path: [values]}) followed by the explicit ``points`` (list of dicts)."""
+    out = []
+    product = dict(product or {})
+    if product:
+        paths = list(product)
+        for p in paths:
+            _parse_path(p)
+            if not isinstance(product[p], (list, tuple)) or not product[p]:
+                raise ValidationError(f"grid {p}", product[p], "a non-empty list of values")
+        for combo in itertools.product(*(product[p] for p in paths)):
+            out.append(dict(zip(paths, combo)))
+    for pt in points or []:
+        if not isinstance(pt, dict):
+            raise ValidationError("grid point", pt, "a table of path = value")
+        for p in pt:
+            _parse_path(p)
+        out.append(dict(pt))
+    return out
+
+
+def load_grid_file(path):
+    """Read a TOML or JSON grid file -> (points, options).
+
+    Layout (TOML; JSON the same keys)::
+
+        [product]                       # cartesian product of these lists
+        "species[1].mass" = [1e-5, 2e-5]
+        "initial.seed" = [0, 1]
+
+        [[point]]                       # and/or explicit points
+        "species[1].diameter" = 0.004
+        "species[1].mass" = 3e-5
+
+        [protocol]                      # optional: equilibrate, sample, sample_every
+        equilibrate = 300               #   (collisions per particle)
+
+    ``options`` holds the optional ``protocol`` table.
+    """
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    if p.suffix.lower() == ".json":
+        data = json.loads(text)
+    else:
+        try:
+            import tomllib
+        except ModuleNotFoundError:  # pragma: no cover
+            import tomli as tomllib
+        data = tomllib.loads(text)
+    unknown = set(data) - {"product", "point", "points", "protocol"}
+    if unknown:
+        raise ValidationError(f"grid file {p}", sorted(unknown), "only product, point, protocol")
+    pts = data.get("point", data.get("points", []))
+    if isinstance(pts, dict):
+        pts = [pts]
+    points = expand_grid(data.get("product"), pts)
+    if not points:
+        raise ValidationError(f"grid file {p}", None, "at least one point (a [product] or [[point]])")
+    return points, {"protocol": data.get("protocol", {})}
+
+
+# --------------------------------------------------------------------------
+# command line: granular sweep
+# --------------------------------------------------------------------------
+
+_SWEEP_EPILOG = """\
+parameters (--param PATH=VALUES, repeatable; the grid is the cartesian product):
+  PATH is a dotted path into the scene TOML, list items by [index] (0-based):
+    species[1].mass, species[0].count, species[1].diameter, restitution.wall[0],
+    restitution.pair[0][1] (also sets [1][0]), base.frequency, base.amplitude,
+    container.radius, stabilisers.wall_speed (null = off), initial.seed, gravity[2]
+  VALUES: comma-separated JSON scalars (1e-5,2e-5  3  true  null), or
+    linspace(a, b, n) / logspace(a, b, n)
+  setting a species' mass drops its density (and vice versa).
+
+grid file (--grid FILE.toml or .json): [product] table of PATH = [values],
+  and/or [[point]] tables of PATH = value, optional [protocol] table; --param
+  values are crossed with the file's points.
+
+examples:
+  granular sweep scene.toml --param 'species[1].mass=4e-5,8e-5' --param initial.seed=0,1
+  granular sweep scene.toml --grid grid.toml --workers 2 --cache /tmp/gcache
+  granular sweep scene.toml --param base.frequency=linspace(40,60,5) --scheduler tcp://host:8786
+"""
+
+
+def add_common_run_options(p, workers_default_help="number of cores"):
+    p.add_argument("--cache", metavar="DIR", help=f"cache directory of finished runs (default "
+                   f"$GRANULAR_CACHE or ~/.cache/granular)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help=f"local dask worker processes (default: {workers_default_help}); 0 = in this process")
+    p.add_argument("--scheduler", metavar="ADDR", type=_scheduler_arg,
+                   help="use an existing dask scheduler, e.g. tcp://host:8786 (instead of a LocalCluster)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _scheduler_arg(text):
+    try:
+        return parse_scheduler(text)
+    except ValidationError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "sweep", help="run a scene over a grid of parameters (dask, cached)",
+        description="Run a scene TOML over a grid of scene parameters with the paper's protocol, "
+                    "in parallel on dask.distributed; finished runs are cached by scene digest + "
+                    "protocol and never redone.",
+        epilog=_SWEEP_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scene", help="scene TOML file (see `granular scene paper`)")
+    p.add_argument("--param", action="append", default=[], metavar="PATH=VALUES",
+                   help="a swept scene parameter (repeatable; see below)")
+    p.add_argument("--grid", metavar="FILE", help="TOML/JSON grid file (see below)")
+    p.add_argument("--equilibrate", type=float, metavar="C", help="collisions per particle (default 5000)")
+    p.add_argument("--sample", type=float, metavar="C", help="collisions per particle (default 24000)")
+    p.add_argument("--sample-every", type=float, metavar="C", help="collisions per particle (default 10)")
+    p.add_argument("--r-bins", type=int, default=20)
+    p.add_argument("--z-bins", type=int, default=60)
+    p.add_argument("--z-max", type=float, metavar="M")
+    p.add_argument("--index", metavar="FILE.json", help="write a JSON index of the points and their run files")
+    add_common_run_options(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args):
+    from .sampling import Protocol
+    from .scene import Scene
+
+    base = Scene.from_toml(args.scene)
+    points = [{}]
+    proto_opts = {}
+    if args.grid:
+        points, opts = load_grid_file(args.grid)
+        proto_opts = dict(opts.get("protocol") or {})
+    if args.param:
+        cli = expand_grid(dict(parse_param(t) for t in args.param))
+        points = [{**a, **b} for a in points for b in cli]
+    for k in ("equilibrate", "sample", "sample_every"):
+        v = getattr(args, k)
+        if v is not None:
+            proto_opts[k] = v
+    protocol = Protocol(**proto_opts)
+    jobs = []
+    for pt in points:
+        scene = apply_params(base, pt)
+        label = ", ".join(f"{k}={v}" for k, v in pt.items()) or "base scene"
+        jobs.append(Job(scene, protocol, args.r_bins, args.z_bins, args.z_max, label=label,
+                        tags={"params": pt}))
+    print(f"granular sweep: {len(jobs)} points ({len({j.key for j in jobs})} distinct runs)", file=sys.stderr)
+    res = run_sweep(jobs, cache_dir=args.cache, workers=args.workers, scheduler=args.scheduler,
+                    progress=not args.no_progress)
+    index = []
+    for pr in res:
+        row = {"label": pr.job.label, "params": pr.job.tags.get("params", {}), "key": pr.job.key,
+               "run": str(pr.path), "cached": pr.cached, "wall_seconds": pr.wall_seconds, "error": pr.error}
+        if pr.ok:
+            r = pr.results
+            row["T"] = [float(x) for x in r.temperatures]
+            row["events_per_s"] = r.counters.get("events_per_s")
+        index.append(row)
+        T = "  ".join(f"T{a + 1}={t * 1e6:.4g} uJ" for a, t in enumerate(row.get("T", [])))
+        status = "cached" if pr.cached else ("FAILED " + pr.error if pr.error else f"{pr.wall_seconds:.1f} s")
+        print(f"{pr.job.label}: {status}  {T}  {pr.path}")
+    print(f"{len(res)} points: {res.n_run} run, {res.n_cached} cached, {res.n_failed} failed "
+          f"({res.where}, {res.wall_seconds:.1f} s)", file=sys.stderr)
+    if args.index:
+        Path(args.index).write_text(json.dumps(index, indent=1), encoding="utf-8")
+    return 1 if res.n_failed else 0
