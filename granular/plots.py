@@ -141,9 +141,13 @@ def plot_velocity_field(results, out_dir, name="velocity_field.png", min_count=3
         vr = np.where(enough, np.nan_to_num(v[a, 0]), np.nan)
         vz = np.where(enough, np.nan_to_num(v[a, 2]), np.nan)
         speed = np.hypot(vr, vz)
-        q = ax.quiver(R, Z, np.nan_to_num(vr), np.nan_to_num(vz), np.nan_to_num(speed),
-                      cmap="viridis", pivot="mid")
-        fig.colorbar(q, ax=ax, label="|v| (m/s)")
+        if np.nanmax(np.nan_to_num(speed), initial=0.0) > 0:
+            q = ax.quiver(R, Z, np.nan_to_num(vr), np.nan_to_num(vz), np.nan_to_num(speed),
+                          cmap="viridis", pivot="mid")
+            fig.colorbar(q, ax=ax, label="|v| (m/s)")
+        else:
+            ax.text(0.5, 0.5, f"fewer than {min_count} particles per bin", transform=ax.transAxes,
+                    ha="center")
         if have_psi:
             psi = res.mean("psi")[a]
             rp = res.grid.r_edges[1:] * MM

@@ -1,0 +1,157 @@
+"""The `granular` command line: help, info, plot, scene, run, error handling."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from granular import cli
+from granular.io import read_run, write_run
+from granular.sampling import synthetic_results
+
+
+@pytest.fixture(scope="module")
+def run_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cli") / "run.h5"
+    write_run(path, synthetic_results(60, seed=31, snapshot_every=200))
+    return path
+
+
+def test_help_lists_subcommands(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for name in ("run", "info", "plot", "scene", "bench"):
+        assert name in out
+    for name, module in cli.SUBCOMMANDS.items():
+        try:
+            __import__(module)
+        except ImportError:
+            continue
+        assert name in out
+
+
+def test_subcommand_help(capsys):
+    for sub in (["run"], ["info"], ["plot"], ["scene", "paper"]):
+        with pytest.raises(SystemExit) as e:
+            cli.main(sub + ["--help"])
+        assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "--equilibrate-time" in out and "--snapshots-every" in out and "--n1" in out
+
+
+def test_no_command_prints_help(capsys):
+    assert cli.main([]) == 0
+    assert "COMMAND" in capsys.readouterr().out
+
+
+def test_info(run_file, capsys):
+    assert cli.main(["info", str(run_file)]) == 0
+    out = capsys.readouterr().out
+    for text in ("granular run file", "seed: 31", "counters:", "ledger", "Collision rates",
+                 "T_x, T_y, T_z, T", "Eq. 9 T", "roll centre", "Eq. 7"):
+        assert text in out, text
+
+
+def test_plot(run_file, tmp_path, capsys):
+    out_dir = tmp_path / "figs"
+    assert cli.main(["plot", str(run_file), "-o", str(out_dir)]) == 0
+    pngs = sorted(p.name for p in out_dir.glob("*.png"))
+    assert "velocity_field.png" in pngs and "eta_profile.png" in pngs and len(pngs) >= 8
+    assert str(out_dir) in capsys.readouterr().out
+
+
+def test_errors_are_one_line_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"\x00" * 64)
+    assert cli.main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("granular: error:") and "bad.h5" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert cli.main(["plot", str(tmp_path / "missing.h5"), "-o", str(tmp_path)]) == 2
+    assert "missing.h5" in capsys.readouterr().err
+
+
+def test_scene_paper(tmp_path, capsys):
+    pytest.importorskip("granular.scene")
+    from granular.scene import Scene
+
+    out = tmp_path / "scene.toml"
+    assert cli.main(["scene", "paper", "--n1", "30", "--n2", "20", "--mass-ratio", "0.25", "-o", str(out)]) == 0
+    scene = Scene.from_toml(out)
+    assert scene.n_particles == 50
+    assert scene.species[1].mass == pytest.approx(0.25 * scene.species[0].mass)
+    # a validation error is one line, exit 2
+    assert cli.main(["scene", "paper", "--n1", "-3", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "granular: error:" in err and "Traceback" not in err
+
+
+def test_bench_forwarding(monkeypatch):
+    import types
+
+    seen = {}
+    fake = types.ModuleType("granular.bench")
+    fake.main = lambda argv: seen.setdefault("argv", argv) and 0
+    monkeypatch.setitem(sys.modules, "granular.bench", fake)
+    assert cli.main(["bench", "--quick", "-n", "100"]) == 0
+    assert seen["argv"] == ["--quick", "-n", "100"]
+
+
+def test_plugin_registry(monkeypatch, capsys):
+    import types
+
+    mod = types.ModuleType("granular._fake_plugin")
+
+    def add_parser(sub):
+        p = sub.add_parser("fakecmd", help="a plugged-in sub-command")
+        p.add_argument("--x", type=int, default=1)
+        return p
+
+    mod.add_parser = add_parser
+    mod.run = lambda args: print(f"fake ran with x={args.x}") or 0
+    monkeypatch.setitem(sys.modules, "granular._fake_plugin", mod)
+    monkeypatch.setitem(cli.SUBCOMMANDS, "fakecmd", "granular._fake_plugin")
+    monkeypatch.setitem(cli.SUBCOMMANDS, "ghost", "granular._does_not_exist")
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    out = capsys.readouterr().out
+    assert "fakecmd" in out and "ghost" not in out
+    assert cli.main(["fakecmd", "--x", "7"]) == 0
+    assert "fake ran with x=7" in capsys.readouterr().out
+
+
+def _engine():
+    pytest.importorskip("granular_ext._loop")
+    try:
+        import granular.simulation  # noqa: F401
+    except ImportError as e:  # pragma: no cover
+        pytest.skip(f"granular.simulation not importable: {e}")
+
+
+def test_real_short_run(tmp_path, capsys):
+    _engine()
+    scene = tmp_path / "s.toml"
+    out = tmp_path / "run.h5"
+    assert cli.main(["scene", "paper", "--n1", "40", "--n2", "20", "--radius", "0.02", "-o", str(scene)]) == 0
+    rc = cli.main(["run", str(scene), "-o", str(out), "--equilibrate", "20", "--sample", "100",
+                   "--sample-every", "10", "--snapshots-every", "50", "--seed", "5", "--no-progress",
+                   "--r-bins", "5", "--z-bins", "20", "--z-max", "0.06"])
+    assert rc == 0
+    rf = read_run(out)
+    r = rf.results
+    assert r.n_samples == 10 and rf.seed == 5 and rf.n_snapshots == 2
+    assert r.ledger.count.sum() > 0 and r.elapsed > 0
+    assert rf.scene.n_particles == 60
+    assert np.all(np.isfinite(r.temperatures))
+    assert cli.main(["info", str(out)]) == 0
+    assert cli.main(["plot", str(out), "-o", str(tmp_path / "figs")]) == 0
+
+
+def test_console_entry_point_module():
+    """`python -m granular.cli --help` works as a process (the entry point's target)."""
+    proc = subprocess.run([sys.executable, "-m", "granular.cli", "--help"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0 and "info" in proc.stdout

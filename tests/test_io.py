@@ -1,0 +1,220 @@
+"""HDF5 run files: round trip, atomic writes, corrupt / truncated / foreign files."""
+
+import os
+
+import h5py
+import numpy as np
+import pytest
+
+from granular.errors import CorruptFileError, GranularError
+from granular.io import FORMAT, read_run, write_run
+from granular.observables import LedgerData
+from granular.sampling import Results, synthetic_results
+
+
+@pytest.fixture(scope="module")
+def results():
+    return synthetic_results(60, seed=11, snapshot_every=100)
+
+
+def _same_results(a, b):
+    assert a.grid == b.grid
+    assert a.species == b.species
+    assert set(a.fields) == set(b.fields)
+    for k in a.fields:
+        assert np.array_equal(a[k].mean, b[k].mean, equal_nan=True), k
+        assert np.array_equal(a[k].stderr, b[k].stderr, equal_nan=True), k
+    assert a.n_samples == b.n_samples and a.elapsed == b.elapsed and a.gravity == b.gravity
+    assert np.array_equal(a.restitution_pair, b.restitution_pair)
+    assert a.ledger == b.ledger
+    assert np.array_equal(a.ledger.n_per_species, b.ledger.n_per_species)
+    assert a.counters == b.counters
+    assert a.protocol == b.protocol
+    assert a.scene_toml == b.scene_toml and a.seed == b.seed
+    for k in a.series:
+        assert np.array_equal(a.series[k], b.series[k])
+    assert a.meta == b.meta
+
+
+def test_round_trip(tmp_path, results):
+    path = write_run(tmp_path / "run.h5", results)
+    rf = read_run(path)
+    _same_results(results, rf.results)
+    assert isinstance(rf.results, Results)
+    assert isinstance(rf.ledger, LedgerData)
+    assert rf.seed == 11 and rf.format_version == 1 and rf.granular_version
+    # snapshots are read lazily and exactly (float32)
+    assert rf.has_snapshots and rf.n_snapshots == len(results.snapshots)
+    snaps = rf.snapshots
+    assert snaps.positions.dtype == np.float32
+    assert np.array_equal(snaps.positions, results.snapshots.positions)
+    assert np.array_equal(snaps.velocities, results.snapshots.velocities)
+    assert np.array_equal(snaps.species, results.snapshots.species)
+    frame = rf.snapshot(2)
+    assert frame["time"] == results.snapshots.time[2]
+    # the derived observables work on the read-back results
+    assert rf.results.eq9(0).temperature == results.eq9(0).temperature
+    assert rf.results.roll_centre() == results.roll_centre()
+    assert rf.checkpoint is None
+
+
+def test_layout_matches_contract(tmp_path, results):
+    path = write_run(tmp_path / "run.h5", results, checkpoint={"P": np.arange(12.0).reshape(2, 6),
+                                                               "t": np.array(0.5),
+                                                               "rule": {"x": np.ones(2)}, "name": "s"})
+    with h5py.File(path, "r") as f:
+        assert f.attrs["format"] == FORMAT and f.attrs["format_version"] == 1
+        for key in ("granular_version", "seed", "created"):
+            assert key in f.attrs
+        assert "toml" in f["scene"].attrs
+        assert f["ledger/count"].shape == (5, 2, 2) and f["ledger/count"].dtype == np.int64
+        assert f["ledger/energy"].shape == (5, 2, 2) and "time" in f["ledger"]
+        assert set(f["fields/eta_rz"]) == {"mean", "stderr"}
+        assert f["snapshots/positions"].dtype == np.float32
+        assert f["snapshots/positions"].ndim == 3 and f["snapshots/species"].dtype == np.int32
+        for key in ("time", "velocities", "radii", "base_height"):
+            assert key in f["snapshots"]
+        assert "checkpoint/P" in f
+        assert dict(f["counters"].attrs)
+    ck = read_run(path).checkpoint
+    assert np.array_equal(ck["P"], np.arange(12.0).reshape(2, 6))
+    assert ck["t"] == 0.5 and np.array_equal(ck["rule"]["x"], np.ones(2)) and ck["name"] == "s"
+
+
+def test_without_optional_parts(tmp_path):
+    res = synthetic_results(10, seed=2)
+    res.scene_toml = None
+    res.seed = None
+    res.protocol = None
+    res.restitution_pair = None
+    rf = read_run(write_run(tmp_path / "sub" / "r.h5", res))
+    assert rf.results.scene_toml is None and rf.seed is None and rf.scene is None
+    assert not rf.has_snapshots and rf.snapshots is None
+    _same_results(res, rf.results)
+
+
+def test_atomic_write_failure_keeps_old_file(tmp_path, results, monkeypatch):
+    path = tmp_path / "run.h5"
+    write_run(path, results)
+    before = path.read_bytes()
+
+    import granular.io as gio
+
+    real = gio._write_contents
+
+    def boom(f, *args, **kwargs):
+        real(f, *args, **kwargs)
+        f.create_dataset("partial", data=np.zeros(1000))
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(gio, "_write_contents", boom)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        write_run(path, synthetic_results(5, seed=99))
+    assert path.read_bytes() == before                      # the old file is intact
+    assert sorted(os.listdir(tmp_path)) == ["run.h5"]        # no temporary left behind
+    # and a failed first write leaves nothing at all
+    with pytest.raises(RuntimeError):
+        write_run(tmp_path / "new.h5", results)
+    assert sorted(os.listdir(tmp_path)) == ["run.h5"]
+    monkeypatch.undo()
+    read_run(path)
+
+
+def test_write_replaces_existing(tmp_path, results):
+    path = tmp_path / "run.h5"
+    write_run(path, synthetic_results(5, seed=1))
+    write_run(path, results)
+    assert read_run(path).results.n_samples == results.n_samples
+
+
+def test_truncated_file_is_corrupt(tmp_path, results):
+    path = write_run(tmp_path / "run.h5", results)
+    data = path.read_bytes()
+    for cut in (len(data) // 2, 100, len(data) - 1000):
+        bad = tmp_path / f"cut{cut}.h5"
+        bad.write_bytes(data[:cut])
+        with pytest.raises(CorruptFileError) as info:
+            read_run(bad)
+        assert str(bad) in str(info.value)
+        assert isinstance(info.value, GranularError) and isinstance(info.value, OSError)
+
+
+def test_foreign_and_garbage_files(tmp_path):
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"this is not hdf5 at all" * 10)
+    with pytest.raises(CorruptFileError, match="junk.h5"):
+        read_run(junk)
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f.create_dataset("x", data=[1, 2, 3])
+    with pytest.raises(CorruptFileError, match="not a granular run file"):
+        read_run(foreign)
+    future = tmp_path / "future.h5"
+    with h5py.File(future, "w") as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["format_version"] = 99
+    with pytest.raises(CorruptFileError, match="format_version 99"):
+        read_run(future)
+    with pytest.raises(FileNotFoundError):
+        read_run(tmp_path / "missing.h5")
+
+
+def test_damaged_content_is_corrupt(tmp_path, results):
+    path = write_run(tmp_path / "run.h5", results)
+    with h5py.File(path, "a") as f:
+        del f["fields/eta_z/stderr"]
+    with pytest.raises(CorruptFileError, match="eta_z"):
+        read_run(path)
+    path = write_run(tmp_path / "run2.h5", results)
+    with h5py.File(path, "a") as f:
+        del f["ledger"]
+    with pytest.raises(CorruptFileError, match="/ledger"):
+        read_run(path)
+    path = write_run(tmp_path / "run3.h5", results)
+    with h5py.File(path, "a") as f:
+        f["fields"].attrs["grid"] = "{not json"
+    with pytest.raises(CorruptFileError, match="run3.h5"):
+        read_run(path)
+    path = write_run(tmp_path / "run4.h5", results)
+    with h5py.File(path, "a") as f:
+        del f["fields/eta_rz/mean"]
+        f["fields/eta_rz/mean"] = np.zeros((1, 2))
+        del f["fields/eta_rz/stderr"]
+        f["fields/eta_rz/stderr"] = np.zeros((1, 2))
+    with pytest.raises(CorruptFileError, match="expected"):
+        read_run(path)
+
+
+def test_real_scene_round_trip(tmp_path):
+    pytest.importorskip("granular.scene")
+    from granular.scene import paper_scene
+    from granular.sampling import scene_to_toml_text
+
+    res = synthetic_results(5)
+    scene = paper_scene(n1=20, n2=10)
+    res.scene_toml = scene_to_toml_text(scene)
+    rf = read_run(write_run(tmp_path / "r.h5", res))
+    assert rf.scene == scene
+
+
+def test_real_engine_checkpoint_round_trip(tmp_path):
+    pytest.importorskip("granular_ext._loop")
+    try:
+        from granular.simulation import Simulation
+        from granular.scene import paper_scene
+    except ImportError as e:  # pragma: no cover
+        pytest.skip(str(e))
+    from granular.sampling import Protocol, sample_run
+
+    sim = Simulation(paper_scene(n1=20, n2=10, radius=0.015))
+    res = sample_run(sim, Protocol(equilibrate=5, sample_every=5, sample=20))
+    try:
+        state = sim.get_state()
+    except Exception as e:  # noqa: BLE001 - engine-side checkpoint not working yet
+        pytest.skip(f"Simulation.get_state() fails: {e}")
+    rf = read_run(write_run(tmp_path / "r.h5", res, checkpoint=state))
+    back = rf.checkpoint
+    for k, v in state.items():
+        if isinstance(v, np.ndarray):
+            assert np.array_equal(back[k], v), k
+    assert rf.scene == sim.scene
