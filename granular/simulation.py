@@ -171,6 +171,10 @@ class Simulation:
         self.base = next((b for b in self.boundaries if b.kind_name == "base"), None)
 
         lo, size, n, periodic, box = _grid(scene, positions)
+        if _state is not None and "grid" in _state:      # the grid the state was made on
+            lo = tuple(float(x) for x in np.asarray(_state["grid"]["lo"]))
+            size = tuple(float(x) for x in np.asarray(_state["grid"]["size"]))
+            n = tuple(int(x) for x in np.asarray(_state["grid"]["n"]))
         self.grid = {"lo": lo, "size": size, "n": n, "periodic": periodic, "box": box}
         st = scene.stabilisers
         self._engine = Engine(
@@ -183,7 +187,8 @@ class Simulation:
         self.wall_seconds = 0.0
         self._ledger_origin = None
         if _state is not None:
-            self._engine.set_state({k: v for k, v in _state.items() if k not in ("rule", "wall_seconds")})
+            self._engine.set_state({k: v for k, v in _state.items()
+                                    if k not in ("rule", "wall_seconds", "grid")})
             if "rule" in _state and hasattr(self.rule, "set_state"):
                 self.rule.set_state(_state["rule"])
             self.wall_seconds = float(_state.get("wall_seconds", 0.0))
@@ -332,6 +337,9 @@ class Simulation:
         if hasattr(self.rule, "get_state"):
             st["rule"] = self.rule.get_state()
         st["wall_seconds"] = np.array(self.wall_seconds)
+        st["grid"] = {"lo": np.array(self.grid["lo"], dtype=float),
+                      "size": np.array(self.grid["size"], dtype=float),
+                      "n": np.array(self.grid["n"], dtype=np.int64)}
         return st
 
     @classmethod

@@ -832,13 +832,17 @@ cdef class Engine:
     def particle_collision_counts(self):
         return np.array(self._ncoll)
 
-    _STATE_ARRAYS = ("_P", "_ncoll", "_head", "_cnext", "_cprev", "_cc", "_pt", "_pj", "_pc",
-                     "_bt", "_bk", "_bre", "_ct", "_cd", "_hk", "_hi", "_hp", "_lc", "_le", "_lec")
+    cdef dict _arrays(self):
+        return {"P": self._P, "ncoll": self._ncoll, "head": self._head, "cnext": self._cnext,
+                "cprev": self._cprev, "cc": self._cc, "pt": self._pt, "pj": self._pj,
+                "pc": self._pc, "bt": self._bt, "bk": self._bk, "bre": self._bre, "ct": self._ct,
+                "cd": self._cd, "hk": self._hk, "hi": self._hi, "hp": self._hp, "lc": self._lc,
+                "le": self._le, "lec": self._lec}
 
     def get_state(self):
         """Every array and scalar of the loop: restoring it continues the run
         bit for bit."""
-        st = {name[1:]: np.array(getattr(self, name)) for name in self._STATE_ARRAYS}
+        st = {name: np.array(arr) for name, arr in self._arrays().items()}
         st["scalars_f"] = np.array([self.t_now, self.win_start_time, self.last_T, self.rate_ref])
         st["scalars_i"] = np.array([self.n_events, self.n_pair, self.n_wall, self.n_base,
                                     self.n_cell, self.n_recheck, self.n_stale, self.n_wstab,
@@ -849,11 +853,10 @@ cdef class Engine:
 
     def set_state(self, st):
         cdef int k
-        for name in self._STATE_ARRAYS:
-            dst = getattr(self, name)
-            src = np.asarray(st[name[1:]])
+        for name, dst in self._arrays().items():
+            src = np.asarray(st[name])
             if src.shape != dst.shape or src.dtype != dst.dtype:
-                raise ValueError(f"state array {name[1:]!r} has shape {src.shape} / {src.dtype}, "
+                raise ValueError(f"state array {name!r} has shape {src.shape} / {src.dtype}, "
                                  f"expected {dst.shape} / {dst.dtype}")
             dst[...] = src
         f = st["scalars_f"]
