@@ -31,7 +31,10 @@ of each layer, ``z_j``:  ``psi_{k,j} = sum_{i<=k} (rho v_z)_{i,j}
 (r_{i+1}^2 - r_i^2) / 2`` where ``(rho v_z)_{i,j} = m_a <sum_{p in bin} v_z>
 / V_{i,j}`` is the time-averaged mass-flux density.  A circulation that rises
 in the centre and falls at the wall (Fig. 2) has ``psi > 0`` with a maximum at
-the roll centre.  :func:`roll_centre` takes the grid point where ``|psi|`` is
+the roll centre.  In a steady state no net mass crosses a layer,
+``psi(R, z) = 0``; :class:`FlowField` removes the sampled net flux (noise and
+the breathing of the bed with the base) by subtracting ``psi(R, z) r^2 /
+R^2`` (switch off with ``net_flux_correction=False``).  :func:`roll_centre` takes the grid point where ``|psi|`` is
 largest and refines it to sub-cell precision by a least-squares quadratic fit
 over its 3x3 neighbourhood (falling back to 1-D parabolas along r and z when
 the 2-D stationary point lies outside the neighbourhood).
@@ -604,15 +607,20 @@ class FlowField(_Accumulator):
     (fluctuations still measured about each bin's own mean flow);
     ``psi`` (S + 1, r_bins, z_bins) the stream function of each species and
     (last row) of the whole mixture, see the module docstring (cylinder only);
-    :meth:`roll_centre`.
+    with ``net_flux_correction`` (default) the net flux through each layer,
+    ``2 pi psi(R, z)``, which vanishes in a steady state, is removed by
+    subtracting ``psi(R, z) r^2 / R^2`` (it is sampling noise plus the bed's
+    breathing with the base, and would otherwise pull the extremum to the
+    wall); :meth:`roll_centre`.
     """
 
-    def __init__(self, grid, masses, max_blocks=128):
+    def __init__(self, grid, masses, max_blocks=128, net_flux_correction=True):
         super().__init__()
         self.grid = grid
         self.masses = np.asarray(masses, dtype=float).ravel()
         self.n_species = len(self.masses)
         self.max_blocks = max_blocks
+        self.net_flux_correction = bool(net_flux_correction)
 
     def accumulate(self, positions, velocities, species):
         g = self.grid
@@ -661,7 +669,14 @@ class FlowField(_Accumulator):
         e = g.r_edges
         w = (0.5 * (e[1:] ** 2 - e[:-1] ** 2))[None, None, :, None]
         psi = np.cumsum(flux * w, axis=2)
-        return np.concatenate([psi, psi.sum(axis=1, keepdims=True)], axis=1)
+        psi = np.concatenate([psi, psi.sum(axis=1, keepdims=True)], axis=1)
+        if self.net_flux_correction:
+            # remove the net flux through each layer (zero in a steady state; what
+            # is left is noise and the bed's breathing with the base), spread
+            # uniformly over the cross-section: psi -= psi(R, z) r^2 / R^2
+            frac = (e[1:] ** 2 / e[-1] ** 2)[None, None, :, None]
+            psi = psi - psi[:, :, -1:, :] * frac
+        return psi
 
     velocity = property(lambda self: self._get("velocity", self._blocks, self._f_velocity).mean)
     velocity_stderr = property(lambda self: self._get("velocity", self._blocks, self._f_velocity).stderr)

@@ -126,7 +126,8 @@ def test_fluctuation_temperature_removes_mean_flow():
     rng = np.random.default_rng(2)
     R, H, N, m, T0, U = 0.03, 0.03, 400, 1e-4, 1e-6, 0.2
     g = Grid(R, r_bins=3, z_max=H, z_bins=3)
-    temp, flow = Temperature(g, [m]), FlowField(g, [m])
+    temp, flow = Temperature(g, [m]), FlowField(g, [m], net_flux_correction=False)
+    corrected = FlowField(g, [m])
     sp = np.zeros(N, int)
     for _ in range(100):
         p = uniform_cylinder(rng, N, R, 0, H)
@@ -134,6 +135,7 @@ def test_fluctuation_temperature_removes_mean_flow():
         v[:, 2] += U
         temp.accumulate(p, v, sp)
         flow.accumulate(p, v, sp)
+        corrected.accumulate(p, v, sp)
     assert np.allclose(temp.T_z[0, 2], T0 + m * U ** 2, rtol=0.05)     # Eq. 6 includes the flow
     assert np.allclose(flow.T_fluct_z[0, 2], T0, rtol=0.05)            # about the local mean flow
     assert np.allclose(flow.T_fluct_rz[0, 0], T0, rtol=0.1)            # radial component
@@ -143,6 +145,8 @@ def test_fluctuation_temperature_removes_mean_flow():
     want = rho * U * g.r_edges[1:] ** 2 / 2
     assert np.allclose(flow.psi[0].mean(axis=1), want, rtol=0.05)
     assert np.allclose(flow.psi[1], flow.psi[0])            # mixture row = sum over species
+    # the default removes the net flux through each layer: nothing is left of a uniform flow
+    assert np.all(np.abs(corrected.psi) < 1e-9 * np.abs(flow.psi).max())
 
 
 # ----------------------------------------------------------------- roll centre
