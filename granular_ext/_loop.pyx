@@ -62,7 +62,10 @@ cdef class Engine:
     cdef readonly int N, S, n_bounds
     cdef readonly double t_now
     # particles
-    cdef object _P, _species, _mass, _ncoll
+    cdef object _P, _species, _mass, _ncoll, _perm
+    cdef int* perm        # internal index -> the user's particle index
+    cdef public int64_t reorder_every
+    cdef int64_t next_reorder
     cdef Particle* P
     cdef int* sp
     cdef double* m
@@ -127,7 +130,11 @@ cdef class Engine:
                  cell_lo, cell_size, cell_n, periodic, box,
                  double wall_speed, double base_rest_speed, int n_species):
         cdef int i, k
-        P = np.zeros((len(radii), 8), dtype=np.float64)
+        # particle records (64 bytes each) aligned to cache lines
+        nrec = len(radii)
+        buf = np.zeros(nrec * 8 + 8, dtype=np.float64)
+        off = ((-buf.ctypes.data) % 64) // 8
+        P = buf[off:off + nrec * 8].reshape(nrec, 8)
         P[:, 0:3] = positions
         P[:, 3:6] = velocities
         P[:, 7] = radii
@@ -135,11 +142,15 @@ cdef class Engine:
         self.S = n_species
         self._P = P
         self.P = <Particle*>cnp.PyArray_DATA(P)
-        self._species = np.ascontiguousarray(species, dtype=np.int32)
+        self._species = np.array(species, dtype=np.int32, copy=True)   # own copies: reordered
         self.sp = <int*>cnp.PyArray_DATA(self._species)
-        self._mass = np.ascontiguousarray(masses, dtype=np.float64)
+        self._mass = np.array(masses, dtype=np.float64, copy=True)
         self.m = <double*>cnp.PyArray_DATA(self._mass)
         self._ncoll = np.zeros(self.N, dtype=np.int64)
+        self._perm = np.arange(self.N, dtype=np.int32)
+        self.perm = <int*>cnp.PyArray_DATA(self._perm)
+        self.reorder_every = 10 * self.N + 1000
+        self.next_reorder = self.reorder_every
         self.ncoll = <int64_t*>cnp.PyArray_DATA(self._ncoll)
         for k in range(3):
             self.g[k] = float(gravity[k])
@@ -574,7 +585,8 @@ cdef class Engine:
         if u > 0.0:
             si = self.sp[i]
             sj = self.sp[j]
-            c = call_restitution(self.rule, self.rule_py, KIND_PAIR, i, j, si, sj, u, T)
+            c = call_restitution(self.rule, self.rule_py, KIND_PAIR, self.perm[i], self.perm[j],
+                                 si, sj, u, T)
             mi = self.m[i]
             mj = self.m[j]
             e0i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
@@ -625,7 +637,7 @@ cdef class Engine:
             self._book(KIND_BASE_STABILISER, si, si, 0.5 * mi * (e1 - e0))
             self.n_bstab += 1
         elif u > 0.0:
-            c = call_restitution(self.rule, self.rule_py, kind, i, -1, si, si, u, T)
+            c = call_restitution(self.rule, self.rule_py, kind, self.perm[i], -1, si, si, u, T)
             for k in range(3):
                 q.v[k] -= (1.0 + c) * u * n[k]          # Eqs. (3), (4)
             e1 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
@@ -730,7 +742,7 @@ cdef class Engine:
         self.last_T = T
         self.t_now = T
         self.n_events += 1
-        self.ring[self.ring_pos] = i
+        self.ring[self.ring_pos] = self.perm[i]
         self.ring_pos = (self.ring_pos + 1) & (RING - 1)
         if self.pt[i] <= self.bt[i] and self.pt[i] <= self.ct[i]:
             j = self.pj[i]
@@ -779,6 +791,9 @@ cdef class Engine:
             status = self._step()
             if status != STATUS_OK:
                 break
+            if self.n_events >= self.next_reorder:
+                self.reorder()
+                self.next_reorder = self.n_events + self.reorder_every
             if self.n_events - self.win_start_events >= self.window_events:
                 span = self.t_now - self.win_start_time
                 rate = (self.n_events - self.win_start_events) / span if span > 0 else INFINITY
@@ -799,7 +814,9 @@ cdef class Engine:
         P = self._P
         dt = (T - P[:, 6])[:, None]
         g = np.array([self.g[0], self.g[1], self.g[2]])
-        return P[:, 0:3] + P[:, 3:6] * dt + 0.5 * g * dt * dt
+        out = np.empty((self.N, 3))
+        out[self._perm] = P[:, 0:3] + P[:, 3:6] * dt + 0.5 * g * dt * dt
+        return out
 
     def velocities(self, double T=-1.0):
         if T < 0:
@@ -807,7 +824,9 @@ cdef class Engine:
         P = self._P
         dt = (T - P[:, 6])[:, None]
         g = np.array([self.g[0], self.g[1], self.g[2]])
-        return P[:, 3:6] + g * dt
+        out = np.empty((self.N, 3))
+        out[self._perm] = P[:, 3:6] + g * dt
+        return out
 
     def ledger_arrays(self):
         S = self.S
@@ -830,10 +849,38 @@ cdef class Engine:
         return [p for p in out if p >= 0]
 
     def particle_collision_counts(self):
-        return np.array(self._ncoll)
+        out = np.empty(self.N, dtype=np.int64)
+        out[self._perm] = self._ncoll
+        return out
+
+    def reorder(self):
+        """Renumber the particles internally in cell order, for memory
+        locality of the pair scans (the user's indices are unchanged)."""
+        cdef int i, N = self.N
+        cc = self._cc.reshape(N, 3).astype(np.int64)
+        key = cc[:, 0] + self.nc[0] * (cc[:, 1] + self.nc[1] * cc[:, 2])
+        order = np.argsort(key, kind="stable").astype(np.int32)
+        ident = np.arange(N, dtype=np.int32)
+        if np.array_equal(order, ident):
+            return
+        old2new = np.empty(N, dtype=np.int32)
+        old2new[order] = ident
+        for arr in (self._P, self._species, self._mass, self._ncoll, self._pt, self._pc,
+                    self._bt, self._bk, self._bre, self._ct, self._cd, self._perm,
+                    self._pj, self._hp):
+            arr[...] = arr[order]
+        cc3 = self._cc.reshape(N, 3)
+        cc3[...] = cc3[order]
+        for arr in (self._pj, self._hi):
+            m = arr >= 0
+            arr[m] = old2new[arr[m]]
+        self._head[...] = -1
+        for i in range(N):
+            self._link(i)
 
     cdef dict _arrays(self):
-        return {"P": self._P, "ncoll": self._ncoll, "head": self._head, "cnext": self._cnext,
+        return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
+                "ncoll": self._ncoll, "head": self._head, "cnext": self._cnext,
                 "cprev": self._cprev, "cc": self._cc, "pt": self._pt, "pj": self._pj,
                 "pc": self._pc, "bt": self._bt, "bk": self._bk, "bre": self._bre, "ct": self._ct,
                 "cd": self._cd, "hk": self._hk, "hi": self._hi, "hp": self._hp, "lc": self._lc,
@@ -847,7 +894,8 @@ cdef class Engine:
         st["scalars_i"] = np.array([self.n_events, self.n_pair, self.n_wall, self.n_base,
                                     self.n_cell, self.n_recheck, self.n_stale, self.n_wstab,
                                     self.n_bstab, self.n_graze, self.zero_run,
-                                    self.win_start_events, self.ring_pos], dtype=np.int64)
+                                    self.win_start_events, self.ring_pos, self.next_reorder,
+                                    self.reorder_every], dtype=np.int64)
         st["ring"] = np.array([self.ring[k] for k in range(RING)], dtype=np.int32)
         return st
 
@@ -863,7 +911,8 @@ cdef class Engine:
         self.t_now, self.win_start_time, self.last_T, self.rate_ref = (float(x) for x in f)
         (self.n_events, self.n_pair, self.n_wall, self.n_base, self.n_cell, self.n_recheck,
          self.n_stale, self.n_wstab, self.n_bstab, self.n_graze, self.zero_run,
-         self.win_start_events, ring_pos) = (int(x) for x in st["scalars_i"])
+         self.win_start_events, ring_pos, self.next_reorder,
+         self.reorder_every) = (int(x) for x in st["scalars_i"])
         self.ring_pos = ring_pos
         for k in range(RING):
             self.ring[k] = int(st["ring"][k])
