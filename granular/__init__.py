@@ -29,6 +29,12 @@ _LAZY = {
     # extension points
     "Boundary": "boundaries", "CylinderWall": "boundaries", "SawtoothBase": "boundaries",
     "SinusoidalBase": "boundaries", "PlaneWall": "boundaries",
+    # measurement, storage, restart
+    "Protocol": "sampling", "sample_run": "sampling", "Results": "sampling",
+    "Grid": "observables", "block_average": "observables",
+    "read_run": "io", "write_run": "io",
+    "save_checkpoint": "checkpoint", "load_checkpoint": "checkpoint", "Checkpointer": "checkpoint",
+    "PythonPathWarning": "errors",
     "CollisionRule": "rules", "ConstantRestitution": "rules",
     "ViscoelasticRestitution": "rules", "TCModel": "rules", "ElasticBelow": "rules",
 }
