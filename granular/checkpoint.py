@@ -18,6 +18,7 @@ either the previous complete checkpoint or the new one, never a torn file.
 from __future__ import annotations
 
 import os
+import pickle
 import signal
 import tempfile
 import time as _time
@@ -28,7 +29,8 @@ import numpy as np
 
 from .errors import CorruptFileError, GranularError
 
-__all__ = ["save_checkpoint", "load_checkpoint", "Checkpointer", "Interrupted", "FORMAT"]
+__all__ = ["save_checkpoint", "load_checkpoint", "load_sampling_checkpoint", "Checkpointer",
+           "Interrupted", "FORMAT"]
 
 FORMAT = "granular-checkpoint"
 FORMAT_VERSION = 1
@@ -55,8 +57,9 @@ def _read_tree(group):
     return {k: (_read_tree(v) if isinstance(v, h5py.Group) else v[()]) for k, v in group.items()}
 
 
-def save_checkpoint(path, sim) -> Path:
-    """Write ``sim``'s complete state to ``path`` atomically."""
+def save_checkpoint(path, sim, sampler=None) -> Path:
+    """Write ``sim``'s complete state to ``path`` atomically (and, for a
+    sampling run, the :class:`granular.sampling.Sampler`'s accumulators)."""
     from . import __version__
     from .sampling import scene_to_toml_text
 
@@ -73,6 +76,8 @@ def save_checkpoint(path, sim) -> Path:
             f.attrs["time"] = sim.time
             f.attrs["scene_toml"] = scene_to_toml_text(sim.scene)
             _write_tree(f.create_group("state"), sim.get_state())
+            if sampler is not None:
+                f.create_dataset("sampler", data=np.void(pickle.dumps(sampler, protocol=5)))
             f.attrs["complete"] = True
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
@@ -92,6 +97,19 @@ def load_checkpoint(path):
     Raises :class:`~granular.errors.CorruptFileError` for a missing,
     truncated, corrupt or foreign file.
     """
+    return _load(path)[0]
+
+
+def load_sampling_checkpoint(path):
+    """``(simulation, sampler)`` from a checkpoint written by a sampling run."""
+    sim, sampler = _load(path, want_sampler=True)
+    if sampler is None:
+        raise CorruptFileError(f"{path}: holds a simulation but no sampling state "
+                               "(written by save_checkpoint without a sampler)")
+    return sim, sampler
+
+
+def _load(path, want_sampler=False):
     from .sampling import scene_from_toml_text
     from .simulation import Simulation
 
@@ -107,14 +125,17 @@ def load_checkpoint(path):
                 raise CorruptFileError(f"{path}: checkpoint is incomplete")
             text = f.attrs["scene_toml"]
             state = _read_tree(f["state"])
+            sampler = None
+            if want_sampler and "sampler" in f:
+                sampler = pickle.loads(f["sampler"][()].tobytes())
     except CorruptFileError:
         raise
-    except (OSError, KeyError, ValueError) as e:
+    except (OSError, KeyError, ValueError, pickle.UnpicklingError, EOFError) as e:
         raise CorruptFileError(f"{path}: unreadable checkpoint ({type(e).__name__}: {e})") from e
     if isinstance(text, bytes):
         text = text.decode()
     scene = scene_from_toml_text(text)
-    return Simulation.from_state(scene, state)
+    return Simulation.from_state(scene, state), sampler
 
 
 class Checkpointer:
@@ -126,8 +147,9 @@ class Checkpointer:
     a second), so a signal is answered promptly and always between events.
     """
 
-    def __init__(self, path, every: float | None = 300.0):
+    def __init__(self, path, every: float | None = 300.0, save=None):
         self.path = Path(path)
+        self._save = save if save is not None else save_checkpoint
         self.every = every
         self._last = _time.monotonic()
         self._signal = None
@@ -136,14 +158,14 @@ class Checkpointer:
 
     def __call__(self, sim):
         if self._signal is not None:
-            save_checkpoint(self.path, sim)
+            self._save(self.path, sim)
             self.written += 1
             raise Interrupted(self._signal, self.path)
         if self.every is not None and _time.monotonic() - self._last >= self.every:
             self.save(sim)
 
     def save(self, sim):
-        save_checkpoint(self.path, sim)
+        self._save(self.path, sim)
         self.written += 1
         self._last = _time.monotonic()
 

@@ -69,9 +69,46 @@ def _add_run(sub):
     p.add_argument("--z-bins", type=int, default=60, help="height bins (default 60)")
     p.add_argument("--z-max", type=float, help="top of the grid in m (default 30 diameters)")
     p.add_argument("--checkpoint", action="store_true", help="store the final state for a restart")
+    p.add_argument("--checkpoint-file", metavar="CKPT",
+                   help="write a restart file every --checkpoint-every seconds and on SIGINT/SIGTERM "
+                        "(then continue with `granular resume CKPT -o run.h5`)")
+    p.add_argument("--checkpoint-every", type=float, default=300.0, metavar="S",
+                   help="wall seconds between checkpoints (default 300)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
     return p
+
+
+def _add_resume(sub):
+    p = sub.add_parser("resume", help="continue an interrupted `granular run` from its checkpoint",
+                       description="Continue a run from the file given to --checkpoint-file, bit for "
+                                   "bit as if it had not stopped, and write the HDF5 run file.")
+    p.add_argument("checkpoint", help="checkpoint file")
+    p.add_argument("-o", "--output", required=True, help="HDF5 run file to write")
+    p.add_argument("--checkpoint-every", type=float, default=300.0, metavar="S")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_resume)
+    return p
+
+
+def cmd_resume(args):
+    from .checkpoint import Interrupted
+    from .io import write_run
+    from .sampling import TqdmProgress, resume_sampling
+
+    progress = None if args.no_progress else TqdmProgress(file=sys.stderr)
+    try:
+        results, sim = resume_sampling(args.checkpoint, progress=progress,
+                                       checkpoint_every=args.checkpoint_every)
+    except Interrupted as e:
+        print(f"granular: {e}", file=sys.stderr)
+        return 130
+    finally:
+        if progress is not None:
+            progress.close()
+    write_run(args.output, results)
+    print(f"wrote {args.output}: {results.n_samples} samples over {results.elapsed:.4g} s simulated")
+    return 0
 
 
 def cmd_run(args):
@@ -92,9 +129,15 @@ def cmd_run(args):
     grid = Grid.from_scene(scene, r_bins=args.r_bins, z_bins=args.z_bins, z_max=args.z_max)
     sim = Simulation(scene)
     progress = None if args.no_progress else TqdmProgress(file=sys.stderr)
+    from .checkpoint import Interrupted
     try:
         results = sample_run(sim, protocol, grid, progress=progress, snapshot_every=args.snapshots_every,
-                             scene=scene)
+                             scene=scene, checkpoint=args.checkpoint_file,
+                             checkpoint_every=args.checkpoint_every)
+    except Interrupted as e:
+        print(f"granular: {e}; continue with `granular resume {args.checkpoint_file} -o {args.output}`",
+              file=sys.stderr)
+        return 130
     finally:
         if progress is not None:
             progress.close()
@@ -356,6 +399,7 @@ def build_parser():
     parser.add_argument("--traceback", action="store_true", help="show full tracebacks on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run(sub)
+    _add_resume(sub)
     _add_info(sub)
     _add_plot(sub)
     _add_scene(sub)

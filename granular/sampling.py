@@ -427,7 +427,7 @@ def _numeric_counters(sim):
 
 
 def sample_run(sim, protocol=None, grid=None, progress=None, snapshot_every=None, scene=None,
-               max_blocks=128):
+               max_blocks=128, checkpoint=None, checkpoint_every=None):
     """Run the protocol on ``sim`` and return :class:`Results`.
 
     ``sim``: a ``granular.Simulation`` (or anything with its documented API:
@@ -440,133 +440,221 @@ def sample_run(sim, protocol=None, grid=None, progress=None, snapshot_every=None
     much sampling (in the unit of ``sample_every``), rounded to a whole number
     of samples; None = no snapshots.
 
+    ``checkpoint``: path of a checkpoint file written every
+    ``checkpoint_every`` wall seconds and on SIGINT/SIGTERM (the run then
+    stops with :class:`granular.checkpoint.Interrupted`); continue it with
+    :func:`resume_sampling` — bit for bit as if it had never stopped.
+
     The ledger is copied when sampling starts and subtracted at the end, so
     ``Results.ledger`` covers the sampling phase only; its increments over
     each sampling interval also feed the block-averaged rates.
     """
-    protocol = Protocol() if protocol is None else protocol
-    scene = getattr(sim, "scene", None) if scene is None else scene
-    if grid is None:
-        if scene is None:
-            raise ValidationError("grid", None, "give a Grid (the simulation has no .scene to fit one)")
-        grid = obs.Grid.from_scene(scene)
-    own_bar = None
-    if progress is True:
-        progress = own_bar = TqdmProgress()
-    species = _species_info(sim, scene)
-    S = len(species)
-    wall0 = _time.perf_counter()
+    sampler = Sampler(sim, protocol, grid, snapshot_every=snapshot_every, scene=scene,
+                      max_blocks=max_blocks)
+    return sampler.run(sim, progress=progress, checkpoint=checkpoint,
+                       checkpoint_every=checkpoint_every)
 
-    def report(phase, done, total, unit, n):
-        if progress is not None:
-            progress(ProgressInfo(phase, float(done), float(total), unit, float(sim.time), _events(sim),
-                                  _time.perf_counter() - wall0, n))
 
-    try:
-        # equilibration, in chunks so that progress can be shown
-        eq_amount, eq_unit = protocol.phase("equilibrate")
-        every, every_unit = protocol.phase("sample_every")
-        if eq_amount > 0:
-            chunk = max(every, eq_amount / 100.0) if eq_unit == every_unit else eq_amount / 100.0
-            k = max(1, int(math.ceil(eq_amount / chunk - 1e-9)))
-            report("equilibrate", 0.0, eq_amount, eq_unit, 0)
-            for i in range(k):
-                _advance(sim, eq_amount / k, eq_unit)
-                report("equilibrate", eq_amount * (i + 1) / k, eq_amount, eq_unit, 0)
+def resume_sampling(path, progress=None, checkpoint_every=None):
+    """Continue a :func:`sample_run` from its checkpoint file; returns
+    ``(results, sim)``."""
+    from .checkpoint import load_sampling_checkpoint
 
-        # sampling
-        total, total_unit = protocol.phase("sample")
-        n_fixed = protocol.n_samples
-        species_idx = np.asarray(sim.species, dtype=np.int64)
-        pf = obs.PackingFraction(grid, [s.diameter for s in species], max_blocks)
-        temp = obs.Temperature(grid, [s.mass for s in species], max_blocks)
-        flow = obs.FlowField(grid, [s.mass for s in species], max_blocks)
-        coll = obs.CollisionStatistics([max(s.count, 1) for s in species])
-        led0 = sim.ledger.copy()
-        prev_count, prev_energy = _ledger_arrays(sim)
-        t0 = float(sim.time)
-        m0 = _measure(sim, total_unit)
-        prev_t = t0
-        snap_stride = None
-        if snapshot_every is not None:
-            snap_stride = max(1, int(round(float(snapshot_every) / every)))
-        snaps = {"time": [], "positions": [], "velocities": [], "base_height": []}
-        series_t, series_T = [], []
-        masses_of = np.asarray(sim.masses, dtype=float)
-        n = 0
-        report("sample", 0.0, total, total_unit, 0)
-        while True:
-            if n_fixed is not None and n >= n_fixed:
-                break
-            if n_fixed is None and _measure(sim, total_unit) - m0 >= total * (1 - 1e-12):
-                break
-            _advance(sim, every, every_unit)
-            n += 1
-            pos = np.asarray(sim.positions)
-            vel = np.asarray(sim.velocities)
-            pf.accumulate(pos, species_idx)
-            temp.accumulate(pos, vel, species_idx)
-            flow.accumulate(pos, vel, species_idx)
-            cnt, en = _ledger_arrays(sim)
-            t_now = float(sim.time)
-            coll.accumulate(cnt - prev_count, en - prev_energy, t_now - prev_t)
-            prev_count, prev_energy, prev_t = cnt, en, t_now
-            ke = np.bincount(species_idx, weights=masses_of * (vel ** 2).sum(axis=1), minlength=S)
-            series_t.append(t_now)
-            series_T.append(ke / np.maximum(np.bincount(species_idx, minlength=S), 1) / 3.0)
-            if snap_stride is not None and n % snap_stride == 0:
-                snaps["time"].append(t_now)
-                snaps["positions"].append(pos.astype(np.float32))
-                snaps["velocities"].append(vel.astype(np.float32))
-                snaps["base_height"].append(float(getattr(sim, "base_height", 0.0)))
-            done = n * every if n_fixed is not None and every_unit == total_unit \
-                else _measure(sim, total_unit) - m0
-            report("sample", min(done, total), total, total_unit, n)
-    finally:
-        if own_bar is not None:
-            own_bar.close()
+    sim, sampler = load_sampling_checkpoint(path)
+    return sampler.run(sim, progress=progress, checkpoint=path,
+                       checkpoint_every=checkpoint_every), sim
 
-    elapsed = float(sim.time) - t0
-    try:
-        delta = sim.ledger - led0
-        ledger = obs.LedgerData(delta.count, delta.energy, getattr(delta, "time", elapsed),
-                                [s.count for s in species])
-    except TypeError:
+
+class Sampler:
+    """The protocol's state between steps (picklable, without the simulation),
+    so that a sampling run can be checkpointed and resumed exactly."""
+
+    def __init__(self, sim, protocol=None, grid=None, snapshot_every=None, scene=None,
+                 max_blocks=128):
+        self.protocol = Protocol() if protocol is None else protocol
+        scene = getattr(sim, "scene", None) if scene is None else scene
+        if grid is None:
+            if scene is None:
+                raise ValidationError("grid", None, "give a Grid (the simulation has no .scene to fit one)")
+            grid = obs.Grid.from_scene(scene)
+        self.grid = grid
+        self.scene = scene
+        self.snapshot_every = snapshot_every
+        self.max_blocks = max_blocks
+        self.species = _species_info(sim, scene)
+        self.phase = "equilibrate"
+        self.eq_done = 0
+        self.n = 0
+        self.wall_used = 0.0
+
+    # -- phases ----------------------------------------------------------------
+    def _eq_plan(self):
+        eq_amount, eq_unit = self.protocol.phase("equilibrate")
+        every, every_unit = self.protocol.phase("sample_every")
+        if eq_amount <= 0:
+            return 0, 0.0, eq_unit
+        chunk = max(every, eq_amount / 100.0) if eq_unit == every_unit else eq_amount / 100.0
+        k = max(1, int(math.ceil(eq_amount / chunk - 1e-9)))
+        return k, eq_amount, eq_unit
+
+    def _start_sampling(self, sim):
+        S = len(self.species)
+        mb = self.max_blocks
+        self.species_idx = np.asarray(sim.species, dtype=np.int64)
+        self.pf = obs.PackingFraction(self.grid, [s.diameter for s in self.species], mb)
+        self.temp = obs.Temperature(self.grid, [s.mass for s in self.species], mb)
+        self.flow = obs.FlowField(self.grid, [s.mass for s in self.species], mb)
+        self.coll = obs.CollisionStatistics([max(s.count, 1) for s in self.species])
+        self.led0 = sim.ledger.copy()
+        self.prev_count, self.prev_energy = _ledger_arrays(sim)
+        total, total_unit = self.protocol.phase("sample")
+        every, _ = self.protocol.phase("sample_every")
+        self.t0 = float(sim.time)
+        self.m0 = _measure(sim, total_unit)
+        self.prev_t = self.t0
+        self.snap_stride = None
+        if self.snapshot_every is not None:
+            self.snap_stride = max(1, int(round(float(self.snapshot_every) / every)))
+        self.snaps = {"time": [], "positions": [], "velocities": [], "base_height": []}
+        self.series_t, self.series_T = [], []
+        self.masses_of = np.asarray(sim.masses, dtype=float)
+        self.S = S
+        self.phase = "sample"
+
+    def _sample_once(self, sim):
+        every, every_unit = self.protocol.phase("sample_every")
+        _advance(sim, every, every_unit)
+        self.n += 1
+        pos = np.asarray(sim.positions)
+        vel = np.asarray(sim.velocities)
+        idx = self.species_idx
+        self.pf.accumulate(pos, idx)
+        self.temp.accumulate(pos, vel, idx)
+        self.flow.accumulate(pos, vel, idx)
         cnt, en = _ledger_arrays(sim)
-        ledger = obs.LedgerData(cnt - np.asarray(led0.count), en - np.asarray(led0.energy), elapsed,
-                                [s.count for s in species])
-    ledger.time = elapsed  # the sampling phase, whatever the engine's bookkeeping
-    fields = {}
-    for acc in (pf, temp, flow, coll):
-        fields.update(acc.estimates())
-    snapshots = None
-    if snap_stride is not None and snaps["time"]:
-        snapshots = Snapshots(np.array(snaps["time"]), np.stack(snaps["positions"]),
-                              np.stack(snaps["velocities"]), species_idx.astype(np.int32),
-                              np.asarray(sim.radii, dtype=float), np.array(snaps["base_height"]))
-    gravity, pair, seed, toml_text = 9.81, None, None, None
-    if scene is not None:
-        gvec = np.asarray(getattr(scene, "gravity", (0, 0, -9.81)), dtype=float)
-        gravity = float(-gvec[2]) if gvec[2] != 0 else float(np.linalg.norm(gvec))
-        rest = getattr(scene, "restitution", None)
-        if rest is not None and getattr(rest, "pair", None) is not None:
-            pair = np.asarray(rest.pair, dtype=float)
-        seed = getattr(getattr(scene, "initial", None), "seed", None)
-        try:
-            toml_text = scene_to_toml_text(scene)
-        except Exception:  # noqa: BLE001 - a scene that cannot be written still gives results
-            toml_text = None
-    from . import __version__
+        t_now = float(sim.time)
+        self.coll.accumulate(cnt - self.prev_count, en - self.prev_energy, t_now - self.prev_t)
+        self.prev_count, self.prev_energy, self.prev_t = cnt, en, t_now
+        ke = np.bincount(idx, weights=self.masses_of * (vel ** 2).sum(axis=1), minlength=self.S)
+        self.series_t.append(t_now)
+        self.series_T.append(ke / np.maximum(np.bincount(idx, minlength=self.S), 1) / 3.0)
+        if self.snap_stride is not None and self.n % self.snap_stride == 0:
+            self.snaps["time"].append(t_now)
+            self.snaps["positions"].append(pos.astype(np.float32))
+            self.snaps["velocities"].append(vel.astype(np.float32))
+            self.snaps["base_height"].append(float(getattr(sim, "base_height", 0.0)))
 
-    return Results(
-        grid=grid, species=species, fields=fields, n_samples=n, elapsed=elapsed, gravity=gravity,
-        restitution_pair=pair, ledger=ledger, counters=_numeric_counters(sim), protocol=protocol,
-        scene_toml=toml_text, seed=None if seed is None else int(seed),
-        series={"time": np.array(series_t), "T": np.array(series_T).reshape(-1, S)},
-        snapshots=snapshots,
-        meta={"granular_version": __version__, "wall_seconds": _time.perf_counter() - wall0,
-              "collisions_per_particle": _cpp(sim)},
-    )
+    def _sampling_done(self, sim):
+        total, total_unit = self.protocol.phase("sample")
+        n_fixed = self.protocol.n_samples
+        if n_fixed is not None:
+            return self.n >= n_fixed
+        return _measure(sim, total_unit) - self.m0 >= total * (1 - 1e-12)
+
+    # -- driver ----------------------------------------------------------------
+    def run(self, sim, progress=None, checkpoint=None, checkpoint_every=None):
+        from .checkpoint import Checkpointer
+
+        own_bar = None
+        if progress is True:
+            progress = own_bar = TqdmProgress()
+        wall0 = _time.perf_counter() - self.wall_used
+        ck = None
+        if checkpoint is not None:
+            ck = Checkpointer(checkpoint, every=checkpoint_every,
+                              save=lambda path, s: _save(path, s, self, wall0))
+
+        def report(phase, done, total, unit, n):
+            if progress is not None:
+                progress(ProgressInfo(phase, float(done), float(total), unit, float(sim.time), _events(sim),
+                                      _time.perf_counter() - wall0, n))
+
+        import contextlib
+        guard = ck if ck is not None else contextlib.nullcontext()
+        try:
+            with guard:
+                k, eq_amount, eq_unit = self._eq_plan()
+                if self.phase == "equilibrate":
+                    report("equilibrate", eq_amount * self.eq_done / max(k, 1), eq_amount, eq_unit, 0)
+                    while self.eq_done < k:
+                        _advance(sim, eq_amount / k, eq_unit)
+                        self.eq_done += 1
+                        report("equilibrate", eq_amount * self.eq_done / k, eq_amount, eq_unit, 0)
+                        if ck is not None:
+                            ck(sim)
+                    self._start_sampling(sim)
+                total, total_unit = self.protocol.phase("sample")
+                every, every_unit = self.protocol.phase("sample_every")
+                n_fixed = self.protocol.n_samples
+                report("sample", 0.0, total, total_unit, self.n)
+                while not self._sampling_done(sim):
+                    self._sample_once(sim)
+                    done = self.n * every if n_fixed is not None and every_unit == total_unit \
+                        else _measure(sim, total_unit) - self.m0
+                    report("sample", min(done, total), total, total_unit, self.n)
+                    if ck is not None:
+                        ck(sim)
+        finally:
+            if own_bar is not None:
+                own_bar.close()
+        self.wall_used = _time.perf_counter() - wall0
+        return self.results(sim)
+
+    def __getstate__(self):
+        return dict(self.__dict__)
+
+    def results(self, sim):
+        scene, species = self.scene, self.species
+        elapsed = float(sim.time) - self.t0
+        led0 = self.led0
+        try:
+            delta = sim.ledger - led0
+            ledger = obs.LedgerData(delta.count, delta.energy, getattr(delta, "time", elapsed),
+                                    [s.count for s in species])
+        except TypeError:
+            cnt, en = _ledger_arrays(sim)
+            ledger = obs.LedgerData(cnt - np.asarray(led0.count), en - np.asarray(led0.energy), elapsed,
+                                    [s.count for s in species])
+        ledger.time = elapsed  # the sampling phase, whatever the engine's bookkeeping
+        fields = {}
+        for acc in (self.pf, self.temp, self.flow, self.coll):
+            fields.update(acc.estimates())
+        snapshots = None
+        snaps = self.snaps
+        if self.snap_stride is not None and snaps["time"]:
+            snapshots = Snapshots(np.array(snaps["time"]), np.stack(snaps["positions"]),
+                                  np.stack(snaps["velocities"]), self.species_idx.astype(np.int32),
+                                  np.asarray(sim.radii, dtype=float), np.array(snaps["base_height"]))
+        gravity, pair, seed, toml_text = 9.81, None, None, None
+        if scene is not None:
+            gvec = np.asarray(getattr(scene, "gravity", (0, 0, -9.81)), dtype=float)
+            gravity = float(-gvec[2]) if gvec[2] != 0 else float(np.linalg.norm(gvec))
+            rest = getattr(scene, "restitution", None)
+            if rest is not None and getattr(rest, "pair", None) is not None:
+                pair = np.asarray(rest.pair, dtype=float)
+            seed = getattr(getattr(scene, "initial", None), "seed", None)
+            try:
+                toml_text = scene_to_toml_text(scene)
+            except Exception:  # noqa: BLE001 - a scene that cannot be written still gives results
+                toml_text = None
+        from . import __version__
+
+        return Results(
+            grid=self.grid, species=species, fields=fields, n_samples=self.n, elapsed=elapsed,
+            gravity=gravity, restitution_pair=pair, ledger=ledger, counters=_numeric_counters(sim),
+            protocol=self.protocol, scene_toml=toml_text, seed=None if seed is None else int(seed),
+            series={"time": np.array(self.series_t), "T": np.array(self.series_T).reshape(-1, self.S)},
+            snapshots=snapshots,
+            meta={"granular_version": __version__, "wall_seconds": self.wall_used,
+                  "collisions_per_particle": _cpp(sim)},
+        )
+
+
+def _save(path, sim, sampler, wall0):
+    from .checkpoint import save_checkpoint
+
+    sampler.wall_used = _time.perf_counter() - wall0
+    return save_checkpoint(path, sim, sampler=sampler)
 
 
 # --------------------------------------------------------------------------

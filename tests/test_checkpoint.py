@@ -136,3 +136,44 @@ def test_energy_ledger_closes():
     led = sim.ledger
     assert led.injected() > 0 and led.dissipated() > 0
     assert abs((e1 - e0) - led.net()) <= 1e-12 * (led.injected() + led.dissipated())
+
+
+def test_sampling_resume_is_bit_identical(tmp_path):
+    """A sampling run interrupted mid-way (after a checkpoint) and resumed gives
+    exactly the results of an uninterrupted run."""
+    from granular.checkpoint import Checkpointer
+    from granular.sampling import Protocol, Sampler, resume_sampling, sample_run
+
+    scene = paper_scene(n1=60, n2=40, seed=8)
+    proto = Protocol(equilibrate=20, sample_every=5, sample=60)
+    ref = sample_run(Simulation(scene), proto)
+
+    sim = Simulation(scene)
+    sampler = Sampler(sim, proto)
+    ck_path = tmp_path / "s.ckpt.h5"
+    calls = []
+
+    class Stop(Exception):
+        pass
+
+    orig = Sampler._sample_once
+
+    def stop_after_five(self, s):
+        orig(self, s)
+        if self.n == 5:
+            from granular.checkpoint import save_checkpoint
+            save_checkpoint(ck_path, s, sampler=self)
+            calls.append(1)
+            raise Stop
+    Sampler._sample_once = stop_after_five
+    try:
+        with pytest.raises(Stop):
+            sampler.run(sim)
+    finally:
+        Sampler._sample_once = orig
+    assert calls
+    res, sim2 = resume_sampling(ck_path)
+    assert res.n_samples == ref.n_samples
+    for name in ("eta_z", "T_z", "rate", "mean_energy"):
+        np.testing.assert_array_equal(np.asarray(res[name].mean), np.asarray(ref[name].mean))
+    np.testing.assert_array_equal(res.ledger.count, ref.ledger.count)
