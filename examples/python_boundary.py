@@ -1,0 +1,130 @@
+"""A boundary written in plain Python: a flat lid closing the paper's cylinder.
+
+    PYTHONPATH=. python examples/python_boundary.py [--height 0.03] [--collisions 50]
+
+``granular.Boundary`` is the extension point for walls and bases.  A plain
+Python subclass overrides two methods and runs on the same compiled event
+loop, through its generic (slower) path; the simulation says so once with a
+``granular.errors.PythonPathWarning`` when it is attached:
+
+* ``predict(t, position, velocity, radius)``: the absolute time >= t of the
+  sphere's next contact with the boundary (``inf`` if none), for a sphere
+  whose centre is at ``position`` with ``velocity`` at time t, moving on the
+  free-flight parabola under ``self.gravity`` (set by ``attach``);
+* ``contact(t, position, velocity, radius)``: the unit normal pointing out of
+  the domain (from the sphere towards the boundary) and the boundary's
+  velocity.  The loop then applies Eq. (3) of Krouskop & Talbot,
+  v' = v - (1 + c) [(v - v_w) . n] n, with the restitution of the scene's rule
+  (``kind="wall"`` selects c_w).
+
+The lid's gap is a parabola in time, h(tau) = h + w tau + a tau^2, and
+:func:`first_contact` takes its first closing root with the numerically
+stable formula -- the same arithmetic as the compiled ``PlaneWall``, so this
+lid gives the compiled wall's trajectory bit for bit (tests/test_extension.py
+checks it).  For full speed write the same two methods in Cython against
+``granular_ext/_boundaries.pxd`` (``c_predict`` / ``c_contact``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import warnings
+
+import numpy as np
+
+import granular
+
+
+def first_contact(c: float, b: float, a: float) -> float:
+    """Smallest tau >= 0 with c + b tau + a tau^2 = 0 while the gap closes (inf if never).
+
+    c: the gap now (<= 0: touching, or overlapping by rounding), b: its rate,
+    a: half its second derivative.  Same branches as granular_ext/_kinematics.pxd.
+    """
+    if c <= 0.0:
+        if b < 0.0:
+            return 0.0                      # touching and approaching: now
+        if a < 0.0:
+            return 0.0 if b == 0.0 else -b / a   # separating, brought back by gravity
+        return math.inf
+    if a == 0.0:
+        return -c / b if b < 0.0 else math.inf
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return math.inf
+    if b < 0.0:
+        q = 0.5 * (-b + math.sqrt(disc))    # no cancellation: the first root is c / q
+        return c / q
+    if a < 0.0:
+        return (b + math.sqrt(disc)) / (-2.0 * a)
+    return math.inf
+
+
+class Lid(granular.Boundary):
+    """A flat immobile lid at height ``height``: the domain is z <= height - r."""
+
+    def __init__(self, height: float):
+        super().__init__("wall")
+        self.height = float(height)
+
+    def predict(self, t, position, velocity, radius):
+        h = (self.height - position[2]) - radius     # gap between the sphere's top and the lid
+        w = -velocity[2]                             # its rate of change
+        a = -0.5 * self.gz                           # half its (constant) second derivative
+        return t + first_contact(h, w, a)
+
+    def contact(self, t, position, velocity, radius):
+        return np.array([0.0, 0.0, 1.0]), np.zeros(3)   # outward normal +z, lid at rest
+
+    def inside(self, positions, radii):
+        return np.asarray(positions)[:, 2] <= self.height - np.asarray(radii) + 1e-12
+
+    def to_dict(self):
+        return {"height": self.height}
+
+    @classmethod
+    def from_dict(cls, d):
+        return cls(d["height"])
+
+    def __repr__(self):
+        return f"Lid(height={self.height!r})"
+
+
+def lidded_scene(height: float = 0.03, n1: int = 150, n2: int = 80, seed: int = 0,
+                 lid: granular.Boundary | None = None) -> granular.Scene:
+    """A smaller version of the paper's mixture in a cylinder closed by ``lid``
+    (default: the plain-Python :class:`Lid` at ``height``)."""
+    scene = granular.paper_scene(n1=n1, n2=n2, seed=seed)
+    return scene.evolve(boundaries=(lid if lid is not None else Lid(height),))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--height", type=float, default=0.03, help="lid height (m)")
+    ap.add_argument("--collisions", type=float, default=50.0, help="collisions per particle")
+    args = ap.parse_args(argv)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sim = granular.Simulation(lidded_scene(args.height))
+    for w in caught:
+        print(f"{w.category.__name__}: {w.message}")
+    stats = sim.run(collisions_per_particle=args.collisions)
+    top = sim.positions[:, 2] + sim.radii
+    print(f"{stats.events} events in {stats.wall_seconds:.2f} s ({stats.events_per_s:,.0f} events/s), "
+          f"{sim.time:.3f} s simulated")
+    print(f"wall impacts (side wall + lid): {sim.counters['wall']}, highest sphere top {top.max():.4f} m "
+          f"<= lid {args.height} m")
+    sim.check()
+
+    compiled = granular.Simulation(lidded_scene(
+        lid=granular.PlaneWall((0.0, 0.0, args.height), (0.0, 0.0, -1.0))))
+    cstats = compiled.run(events=stats.events)
+    same = np.array_equal(compiled.positions, sim.positions) and np.array_equal(
+        compiled.velocities, sim.velocities)
+    print(f"compiled PlaneWall lid: {cstats.events_per_s:,.0f} events/s; identical trajectory: {same}")
+
+
+if __name__ == "__main__":
+    main()

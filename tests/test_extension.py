@@ -1,0 +1,324 @@
+"""Extension points: the Python path against the compiled path (issue "Engine", item 2).
+
+A plain-Python CollisionRule returning the same constants and a plain-Python
+Boundary doing the compiled PlaneWall's arithmetic give the compiled
+trajectory bit for bit, with one PythonPathWarning per Python object on
+attach; the Cython example (examples/cython_rule) builds, runs with no
+warning at full speed, and with slope 0 reproduces ConstantRestitution.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+import sys
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+import granular
+from granular.boundaries import CylinderWall, PlaneWall
+from granular.errors import PythonPathWarning
+from granular.rules import CollisionRule, ConstantRestitution
+from granular.scene import Cylinder, GivenInitial
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXAMPLES = os.path.join(ROOT, "examples")
+
+
+def _load(path, name):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+python_boundary = _load(os.path.join(EXAMPLES, "python_boundary.py"), "example_python_boundary")
+Lid = python_boundary.Lid
+
+
+class PyConstantRule(CollisionRule):
+    """The paper's constant coefficients, in plain Python."""
+
+    def __init__(self, pair, wall, base):
+        super().__init__()
+        self.pair = [list(map(float, row)) for row in pair]
+        self.wall = list(map(float, wall))
+        self.base = list(map(float, base))
+
+    def restitution(self, kind, i, j, species_i, species_j, normal_speed, time):
+        if kind == 0:
+            return self.pair[species_i][species_j]
+        if kind == 1:
+            return self.wall[species_i]
+        return self.base[species_i]
+
+
+class SuperCylinder(CylinderWall):
+    """A Python subclass of the compiled side wall that defers to it."""
+
+    def predict(self, t, position, velocity, radius):
+        return super().predict(t, position, velocity, radius)
+
+    def contact(self, t, position, velocity, radius):
+        return super().contact(t, position, velocity, radius)
+
+
+def _python_path_warnings(record):
+    return [w for w in record if issubclass(w.category, PythonPathWarning)]
+
+
+def build_sim(scene, expect_warnings):
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        sim = granular.Simulation(scene)
+    got = _python_path_warnings(rec)
+    assert len(got) == expect_warnings, [str(w.message) for w in got]
+    return sim, got
+
+
+def run_quiet(sim, **kw):
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        sim.run(**kw)
+    assert not _python_path_warnings(rec), "PythonPathWarning emitted while running"
+
+
+def assert_same_run(a, b):
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.velocities, b.velocities)
+    assert a.time == b.time
+    ca, cb = a.counters, b.counters
+    for k in ("events", "pair", "wall", "base", "cell", "recheck", "stale", "wall_stabiliser",
+              "base_stabiliser", "graze"):
+        assert ca[k] == cb[k], k
+    np.testing.assert_array_equal(a.ledger.count, b.ledger.count)
+    np.testing.assert_array_equal(a.ledger.energy, b.ledger.energy)
+
+
+EVENTS = 50_000
+
+
+def small_paper(**kw):
+    return granular.paper_scene(n1=150, n2=80, **kw)
+
+
+def test_python_rule_matches_compiled_rule_bit_for_bit():
+    scene = small_paper()
+    r = scene.restitution
+    ref, _ = build_sim(scene, 0)
+    with pytest.warns(PythonPathWarning, match="PyConstantRule"):
+        granular.Simulation(scene.evolve(rule=PyConstantRule(r.pair, r.wall, r.base)))
+    py, got = build_sim(scene.evolve(rule=PyConstantRule(r.pair, r.wall, r.base)), 1)
+    assert "CollisionRule" in str(got[0].message)
+    run_quiet(ref, events=EVENTS)
+    run_quiet(py, events=EVENTS)
+    assert ref.counters["pair"] > 500 and ref.counters["base"] > 100
+    assert_same_run(ref, py)
+
+
+def test_python_boundary_matches_compiled_plane_wall_bit_for_bit():
+    """The example's plain-Python Lid against the compiled PlaneWall at the same height."""
+    H = 0.03
+    ref, _ = build_sim(small_paper().evolve(boundaries=(PlaneWall((0, 0, H), (0, 0, -1.0)),)), 0)
+    with pytest.warns(PythonPathWarning, match="Lid is a plain-Python Boundary"):
+        granular.Simulation(small_paper().evolve(boundaries=(Lid(H),)))
+    py, _ = build_sim(small_paper().evolve(boundaries=(Lid(H),)), 1)
+    run_quiet(ref, events=EVENTS)
+    run_quiet(py, events=EVENTS)
+    top = ref.positions[:, 2] + ref.radii
+    assert top.max() <= H * (1 + 1e-12)
+    assert ref.counters["wall"] > 200
+    assert_same_run(ref, py)
+    py.check()
+
+
+def test_python_rule_and_boundary_together_warn_once_each():
+    H = 0.03
+    scene = small_paper()
+    r = scene.restitution
+    ref, _ = build_sim(scene.evolve(boundaries=(PlaneWall((0, 0, H), (0, 0, -1.0)),)), 0)
+    py, got = build_sim(scene.evolve(rule=PyConstantRule(r.pair, r.wall, r.base),
+                                     boundaries=(Lid(H),)), 2)
+    assert {("Boundary" in str(w.message)) for w in got} == {True, False}
+    for _ in range(4):                  # several run() calls: still no further warning
+        run_quiet(ref, events=EVENTS // 4)
+        run_quiet(py, events=EVENTS // 4)
+    assert_same_run(ref, py)
+
+
+def _inner_cylinder_scene(boundary, R_inner):
+    """The small paper scene with an extra side wall of radius R_inner inside the container."""
+    base = small_paper()
+    inner = base.evolve(container=Cylinder(R_inner))
+    x, v = inner.initial_state()
+    return base.evolve(initial=GivenInitial(x, v), boundaries=(boundary,))
+
+
+def test_python_plane_wall_subclass_matches_compiled_cylinder_wall_behaviour():
+    """Python boundary overriding nothing compiled: a Boundary that forwards to a
+    CylinderWall held as a member (composition) equals the compiled wall."""
+    R_in = 0.05
+
+    class Forward(granular.Boundary):
+        def __init__(self, radius):
+            super().__init__("wall")
+            self.inner = CylinderWall(radius)
+
+        def attach(self, gravity):
+            super().attach(gravity)
+            self.inner.attach(gravity)
+
+        def predict(self, t, position, velocity, radius):
+            return self.inner.predict(t, position, velocity, radius)
+
+        def contact(self, t, position, velocity, radius):
+            return self.inner.contact(t, position, velocity, radius)
+
+    ref, _ = build_sim(_inner_cylinder_scene(CylinderWall(R_in), R_in), 0)
+    py, _ = build_sim(_inner_cylinder_scene(Forward(R_in), R_in), 1)
+    run_quiet(ref, events=EVENTS)
+    run_quiet(py, events=EVENTS)
+    rho = np.hypot(ref.positions[:, 0], ref.positions[:, 1])
+    assert (rho + ref.radii).max() <= R_in * (1 + 1e-12)
+    assert_same_run(ref, py)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "engine bug: Simulation copies scene boundaries/rules with copy.copy, and the compiled "
+    "classes' __reduce__ returns the compiled class itself (CylinderWall, ...), so a Python "
+    "subclass of a compiled Boundary/CollisionRule silently loses its subclass: its "
+    "predict/contact/restitution overrides are never called and no PythonPathWarning is emitted"))
+def test_python_subclass_of_compiled_cylinder_wall_takes_the_python_path():
+    R_in = 0.05
+    with pytest.warns(PythonPathWarning, match="SuperCylinder"):
+        sim = granular.Simulation(_inner_cylinder_scene(SuperCylinder(R_in), R_in))
+    assert any(type(b) is SuperCylinder for b in sim.boundaries)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "engine bug: copy.copy in Simulation turns a Python subclass of ConstantRestitution back "
+    "into ConstantRestitution (its __reduce__ names the compiled class), so the override of "
+    "restitution() is ignored"))
+def test_python_subclass_of_constant_restitution_is_honoured():
+    class Elastic(ConstantRestitution):
+        def restitution(self, kind, i, j, species_i, species_j, normal_speed, time):
+            return 1.0
+
+    scene = small_paper()
+    r = scene.restitution
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PythonPathWarning)
+        sim = granular.Simulation(scene.evolve(rule=Elastic(r.pair, r.wall, r.base)))
+    sim.run(events=5000)
+    assert sim.ledger.energy[granular.PAIR].sum() == pytest.approx(0.0, abs=1e-15)
+
+
+def test_python_subclass_of_compiled_wall_same_trajectory():
+    """Whatever path it takes, a CylinderWall subclass that defers to super() must
+    give the compiled trajectory bit for bit."""
+    R_in = 0.05
+    ref, _ = build_sim(_inner_cylinder_scene(CylinderWall(R_in), R_in), 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PythonPathWarning)
+        py = granular.Simulation(_inner_cylinder_scene(SuperCylinder(R_in), R_in))
+    ref.run(events=EVENTS)
+    py.run(events=EVENTS)
+    assert_same_run(ref, py)
+
+
+def test_python_boundary_errors_are_reported():
+    class BadNormal(Lid):
+        def contact(self, t, position, velocity, radius):
+            return np.array([0.0, 0.0, 2.0]), np.zeros(3)
+
+    class Past(Lid):
+        def predict(self, t, position, velocity, radius):
+            return t - 1.0
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PythonPathWarning)
+        sim = granular.Simulation(small_paper().evolve(boundaries=(BadNormal(0.02),)))
+        with pytest.raises(ValueError, match="normal of length"):
+            sim.run(events=500_000)
+        with pytest.raises(ValueError, match="earlier than the current time"):
+            granular.Simulation(small_paper().evolve(boundaries=(Past(0.03),)))
+
+
+def test_python_rule_out_of_range_is_reported():
+    class Bad(CollisionRule):
+        def restitution(self, *args):
+            return 1.5
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PythonPathWarning)
+        sim = granular.Simulation(small_paper().evolve(rule=Bad()))
+    with pytest.raises(ValueError, match="must lie in"):
+        sim.run(events=10_000)
+
+
+# --------------------------------------------------------------------------- the Cython example
+
+
+@pytest.fixture(scope="module")
+def my_rule(tmp_path_factory):
+    pytest.importorskip("Cython")
+    example = _load(os.path.join(EXAMPLES, "cython_rule", "build_and_run.py"), "example_cython_rule")
+    t0 = time.perf_counter()
+    mod = example.build(str(tmp_path_factory.mktemp("cython_rule")))
+    mod.build_seconds = time.perf_counter() - t0
+    return mod
+
+
+@pytest.mark.build
+def test_cython_rule_example_builds_and_matches_constant_restitution(my_rule):
+    scene = small_paper()
+    r = scene.restitution
+    rule = my_rule.LinearRestitution(r.pair, r.wall, r.base)
+    cy, _ = build_sim(scene.evolve(rule=rule), 0)          # compiled: no PythonPathWarning
+    ref, _ = build_sim(scene, 0)
+    run_quiet(cy, events=EVENTS)
+    run_quiet(ref, events=EVENTS)
+    assert_same_run(ref, cy)
+
+
+@pytest.mark.build
+def test_cython_rule_example_runs_at_full_speed(my_rule):
+    scene = small_paper()
+    r = scene.restitution
+
+    def rate(rule):
+        best = 0.0
+        for _ in range(3):
+            sim = granular.Simulation(scene if rule is None else scene.evolve(rule=rule))
+            stats = sim.run(events=300_000)
+            best = max(best, stats.events_per_s)
+        return best
+
+    cy = rate(my_rule.LinearRestitution(r.pair, r.wall, r.base))
+    ref = rate(None)
+    assert cy > 0.5 * ref, (cy, ref)
+
+
+@pytest.mark.build
+def test_cython_rule_slope_changes_the_physics(my_rule):
+    scene = small_paper()
+    r = scene.restitution
+    sim = granular.Simulation(scene.evolve(
+        rule=my_rule.LinearRestitution(r.pair, r.wall, r.base, slope=0.5, c_min=0.5)))
+    sim.run(events=EVENTS)
+    sim.check()
+    led = sim.ledger
+    ref = granular.Simulation(scene)
+    ref.run(events=EVENTS)
+    assert not np.array_equal(sim.velocities, ref.velocities)
+    # the rule is called once per impact with the normal speed: c = max(0.5, c0 - 0.5 vn)
+    assert my_rule.LinearRestitution(r.pair, r.wall, r.base, 0.5, 0.5).restitution(
+        0, 0, 1, 0, 0, 0.2, 0.0) == pytest.approx(0.91 - 0.1)
+    assert my_rule.LinearRestitution(r.pair, r.wall, r.base, 0.5, 0.5).restitution(
+        2, 0, -1, 0, 0, 10.0, 0.0) == 0.5
+    assert led.count.sum() > 0
