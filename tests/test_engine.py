@@ -1,0 +1,355 @@
+"""Engine invariants, determinism, restarts and degenerate cases (issue "Engine", items 3, 4).
+
+* long random runs (the paper's scene, a dense elastic periodic box): after
+  every chunk ``sim.check()`` passes, time never decreases, nothing is NaN,
+  the mechanical energy changes exactly by what the ledger booked, elastic
+  runs conserve energy and momentum;
+* determinism: the same scene and seed give identical arrays; a checkpoint
+  (get_state / from_state) continues bit for bit;
+* degenerate cases: zero gravity, nothing moving, a sphere resting on a
+  static base with and without the base-rest stabiliser, touching pairs at
+  t = 0.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+
+import numpy as np
+import pytest
+
+import granular
+from granular.errors import CollapseError, ValidationError
+from granular.ledger import BASE, BASE_STABILISER, PAIR, WALL, WALL_STABILISER
+from granular.scene import (
+    Box, GivenInitial, RandomInitial, Restitution, Scene, SinusoidalDrive, Species, Stabilisers,
+    StaticBase, paper_scene,
+)
+
+COUNTERS = ("events", "pair", "wall", "base", "cell", "recheck", "stale", "wall_stabiliser",
+            "base_stabiliser", "graze", "collisions")
+
+
+def elastic_box(n=500, eta=0.4, seed=1, speed=1.0, c=1.0):
+    L = (n * math.pi / 6 / eta) ** (1 / 3)
+    return Scene(species=(Species("a", 1.0, n, mass=1.0),),
+                 restitution=Restitution.uniform(1, pair=c, wall=1.0, base=1.0),
+                 container=Box((L, L, L)), gravity=(0.0, 0.0, 0.0),
+                 initial=RandomInitial(seed=seed, speed=speed, placement="lattice"))
+
+
+def mechanical_energy(sim):
+    return sim.kinetic_energy() + sim.potential_energy()
+
+
+def long_run(sim, collisions_per_particle, chunk=1000, check_every=1):
+    """Run in chunks of ``chunk`` events, checking invariants after each."""
+    last = sim.time
+    n = 0
+    while sim.collisions_per_particle < collisions_per_particle:
+        stats = sim.run(events=chunk)
+        n += 1
+        assert stats.events == chunk
+        assert sim.time >= last, f"time went back from {last!r} to {sim.time!r}"
+        assert stats.simulated_time >= 0
+        last = sim.time
+        if n % check_every == 0:
+            sim.check()
+            assert np.isfinite(sim.positions).all() and np.isfinite(sim.velocities).all()
+    return n
+
+
+def assert_ledger_matches_counters(sim):
+    led = sim.ledger
+    c = sim.counters
+    assert led.count[PAIR].sum() == 2 * c["pair"]
+    assert led.count[WALL].sum() == c["wall"]
+    assert led.count[BASE].sum() == c["base"]
+    assert led.count[WALL_STABILISER].sum() == c["wall_stabiliser"]
+    assert led.count[BASE_STABILISER].sum() == c["base_stabiliser"]
+    assert c["collisions"] == c["pair"] + c["wall"] + c["base"]
+
+
+# =========================================================================== long runs
+
+
+def test_paper_scene_long_run_invariants():
+    """~200 collisions per particle of the paper's system, checked every 1000 events."""
+    sim = granular.Simulation(paper_scene())
+    E0 = mechanical_energy(sim)
+    n = long_run(sim, 200)
+    assert n > 100
+    assert_ledger_matches_counters(sim)
+    # between impacts free flight conserves KE + PE: the change is what the ledger booked
+    led = sim.ledger
+    dE = mechanical_energy(sim) - E0
+    turnover = np.abs(led.energy).sum()
+    assert abs(dE - led.energy.sum()) <= 1e-9 * turnover
+    # the base injects energy, walls and pairs dissipate it (Fig. 7a)
+    assert led.energy[BASE].sum() > 0
+    assert led.energy[WALL].sum() < 0 and led.energy[PAIR].sum() < 0
+    # everyone stays in the cylinder and above the base
+    R = sim.scene.container.radius
+    x = sim.positions
+    assert (np.hypot(x[:, 0], x[:, 1]) + sim.radii).max() <= R * (1 + 1e-9)
+    assert (x[:, 2] - sim.radii).min() >= -sim.scene.base.amplitude - 1e-12
+
+
+def test_paper_scene_sinusoidal_drive_invariants():
+    sim = granular.Simulation(paper_scene(n1=200, n2=100, drive="sinusoidal"))
+    E0 = mechanical_energy(sim)
+    long_run(sim, 100, chunk=2000)
+    led = sim.ledger
+    assert abs(mechanical_energy(sim) - E0 - led.energy.sum()) <= 1e-9 * np.abs(led.energy).sum()
+    assert sim.counters["base"] > 0
+
+
+def test_dense_elastic_periodic_box_invariants():
+    """eta = 0.4, N = 500, elastic: energy and momentum are conserved to rounding."""
+    sim = granular.Simulation(elastic_box())
+    m = sim.masses[:, None]
+    E0 = sim.kinetic_energy()
+    P0 = (m * sim.velocities).sum(axis=0)
+    long_run(sim, 200)
+    c = sim.counters
+    assert c["wall"] == c["base"] == 0 and c["graze"] == 0
+    assert sim.kinetic_energy() == pytest.approx(E0, rel=1e-11)
+    pscale = (m * np.abs(sim.velocities)).sum()
+    np.testing.assert_allclose((m * sim.velocities).sum(axis=0), P0, rtol=0, atol=1e-12 * pscale)
+    assert abs(sim.ledger.energy.sum()) <= 1e-11 * E0 * c["pair"] ** 0.5
+    assert_ledger_matches_counters(sim)
+
+
+def test_run_time_stops_exactly_and_advances_everybody():
+    sim = granular.Simulation(paper_scene(n1=100, n2=50))
+    for dt in (0.01, 1e-4, 0.123):
+        t0 = sim.time
+        stats = sim.run(time=dt)
+        assert sim.time == t0 + dt
+        assert stats.simulated_time == pytest.approx(dt, rel=1e-12)
+    sim.check()
+
+
+def test_collisions_per_particle_limit():
+    sim = granular.Simulation(paper_scene(n1=100, n2=50))
+    sim.run(collisions_per_particle=10)
+    c = sim.counters
+    cpp = (2 * c["pair"] + c["wall"] + c["base"]) / sim.n_particles
+    assert cpp == sim.collisions_per_particle
+    assert 10 <= cpp <= 10 + 2.0 / sim.n_particles
+
+
+def test_run_needs_a_valid_limit():
+    sim = granular.Simulation(paper_scene(n1=10, n2=5))
+    with pytest.raises(ValidationError):
+        sim.run()
+    for bad in (dict(events=-1), dict(time=-1.0), dict(time=math.nan), dict(collisions_per_particle=math.inf)):
+        with pytest.raises(ValidationError):
+            sim.run(**bad)
+
+
+# =========================================================================== determinism
+
+
+def _arrays(sim):
+    return sim.positions, sim.velocities
+
+
+def _assert_identical(a, b):
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.velocities, b.velocities)
+    assert a.time == b.time
+    ca, cb = a.counters, b.counters
+    assert {k: ca[k] for k in COUNTERS} == {k: cb[k] for k in COUNTERS}
+    np.testing.assert_array_equal(a.ledger.count, b.ledger.count)
+    np.testing.assert_array_equal(a.ledger.energy, b.ledger.energy)
+
+
+@pytest.mark.parametrize("scene", [paper_scene(n1=200, n2=100, seed=3), elastic_box(n=300, seed=2)],
+                         ids=["paper", "elastic-box"])
+def test_same_scene_same_seed_identical(scene):
+    a = granular.Simulation(scene)
+    b = granular.Simulation(scene)
+    a.run(events=30_000)
+    for _ in range(30):                  # chunking must not change anything
+        b.run(events=1000)
+    _assert_identical(a, b)
+    # a scene rebuilt from its TOML text is the same run
+    c = granular.Simulation(Scene.from_toml_str(scene.to_toml_str()))
+    c.run(events=30_000)
+    _assert_identical(a, c)
+    # another seed is another run
+    d = granular.Simulation(scene.evolve(initial=attrs_evolve_seed(scene.initial, 99)))
+    d.run(events=30_000)
+    assert not np.array_equal(a.positions, d.positions)
+
+
+def attrs_evolve_seed(initial, seed):
+    import attrs
+
+    return attrs.evolve(initial, seed=seed)
+
+
+@pytest.mark.parametrize("scene", [
+    paper_scene(n1=200, n2=100),
+    paper_scene(n1=200, n2=100, drive="sinusoidal", seed=5),
+    elastic_box(n=300),
+], ids=["paper-sawtooth", "paper-sinusoidal", "elastic-box"])
+def test_checkpoint_continues_bit_identically(scene):
+    a = granular.Simulation(scene)
+    a.run(events=2000)
+    state = copy.deepcopy(a.get_state())
+    a.run(events=2000)
+    b = granular.Simulation.from_state(scene, state)
+    b.run(events=2000)
+    _assert_identical(a, b)
+    # and on, in other chunkings, far past the checkpoint
+    a.run(events=20_000)
+    for _ in range(4):
+        b.run(events=5000)
+    _assert_identical(a, b)
+
+
+def test_checkpoint_with_stateful_rule_and_time_limits():
+    scene = paper_scene(n1=200, n2=100)
+    r = scene.restitution
+    rule = granular.TCModel(granular.ConstantRestitution(r.pair, r.wall, r.base), 1e-4)
+    scene = scene.evolve(rule=rule)
+    a = granular.Simulation(scene)
+    a.run(time=0.05)
+    state = copy.deepcopy(a.get_state())
+    a.run(time=0.05)
+    b = granular.Simulation.from_state(scene, state)
+    b.run(time=0.05)
+    _assert_identical(a, b)
+
+
+def test_checkpoint_survives_npz_round_trip(tmp_path):
+    scene = paper_scene(n1=100, n2=50)
+    a = granular.Simulation(scene)
+    a.run(events=3000)
+    state = a.get_state()
+    flat = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
+    np.savez(tmp_path / "state.npz", **flat)
+    loaded = dict(np.load(tmp_path / "state.npz"))
+    loaded.update({k: v for k, v in state.items() if not isinstance(v, np.ndarray)})
+    b = granular.Simulation.from_state(scene, loaded)
+    a.run(events=3000)
+    b.run(events=3000)
+    _assert_identical(a, b)
+
+
+# =========================================================================== degenerate cases
+
+
+def one_sphere_on_static_base(stabilisers, z=None, v=(0.0, 0.0, 0.0)):
+    r = 2.5e-3
+    return Scene(species=(Species("glass", 2 * r, 1, density=2500.0),),
+                 restitution=Restitution.uniform(1, pair=0.9, wall=0.7, base=0.88),
+                 container=Box((0.02, 0.02, 0.1), periodic=(True, True, False)),
+                 gravity=(0.0, 0.0, -9.81), base=StaticBase(),
+                 initial=GivenInitial([[0.01, 0.01, r if z is None else z]], [list(v)]),
+                 stabilisers=stabilisers)
+
+
+def test_zero_gravity_box_runs():
+    sim = granular.Simulation(elastic_box(n=200, eta=0.2, c=0.9))
+    sim.run(collisions_per_particle=20)
+    sim.check()
+    assert sim.potential_energy() == 0.0
+    assert sim.counters["pair"] > 1000
+
+
+@pytest.mark.parametrize("walls", [True, False])
+def test_nothing_moving(walls):
+    n = 27
+    g = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3) * 2.0 + 1.0
+    sc = Scene(species=(Species("a", 1.0, n, mass=1.0),), restitution=Restitution.uniform(1),
+               container=Box((6.0, 6.0, 6.0), periodic=(not walls,) * 3), gravity=(0.0, 0.0, 0.0),
+               initial=GivenInitial(g, np.zeros((n, 3))))
+    sim = granular.Simulation(sc)
+    t0 = time.perf_counter()
+    stats = sim.run(time=1.0)
+    assert time.perf_counter() - t0 < 1.0
+    assert sim.time == 1.0
+    assert stats.events == 0
+    np.testing.assert_array_equal(sim.positions, g)
+    np.testing.assert_array_equal(sim.velocities, 0.0)
+
+
+def test_resting_sphere_with_base_rest_stabiliser_runs():
+    sim = granular.Simulation(one_sphere_on_static_base(Stabilisers(wall_speed=None,
+                                                                   base_rest_speed=1e-4)))
+    sim.run(time=0.01)
+    assert sim.time == 0.01
+    c = sim.counters
+    assert c["base_stabiliser"] >= 1
+    assert sim.ledger.count[BASE_STABILISER, 0, 0] == c["base_stabiliser"]
+    sim.check()
+    assert sim.positions[0, 2] >= sim.radii[0] * (1 - 1e-12)
+
+
+def test_resting_sphere_without_stabiliser_collapses_quickly():
+    sim = granular.Simulation(one_sphere_on_static_base(Stabilisers(wall_speed=None,
+                                                                   base_rest_speed=None)))
+    t0 = time.perf_counter()
+    with pytest.raises(CollapseError) as info:
+        sim.run(time=1.0)
+    assert time.perf_counter() - t0 < 5.0
+    msg = str(info.value)
+    assert "zero-time" in msg
+    assert "Particles involved: 0 (species 1" in msg
+    assert 0 in info.value.particles
+    assert info.value.time == pytest.approx(0.0, abs=1e-9)
+    assert isinstance(info.value, granular.GranularError)
+
+
+def test_bouncing_sphere_on_static_base_loses_energy_per_eq4():
+    """A sphere dropped on a static base: each rebound speed is c_b times the impact speed."""
+    z0 = 0.05
+    sim = granular.Simulation(one_sphere_on_static_base(
+        Stabilisers(wall_speed=None, base_rest_speed=None), z=z0))
+    r = sim.radii[0]
+    v_impact = math.sqrt(2 * 9.81 * (z0 - r))
+    for k in range(5):
+        sim.run(collisions_per_particle=1.0)
+        assert sim.positions[0, 2] == pytest.approx(r, abs=1e-12)
+        assert sim.velocities[0, 2] == pytest.approx(0.88 ** (k + 1) * v_impact, rel=1e-9)
+
+
+def _touching_pair(approaching: bool, same_mass=True):
+    x = np.array([[5.0, 5.0, 5.0], [6.0, 5.0, 5.0]])          # distance = d exactly
+    s = -1.0 if approaching else 1.0
+    v = np.array([[-0.3 * s, 0.1, 0.0], [0.3 * s, 0.0, -0.2]])
+    return Scene(species=(Species("a", 1.0, 2, mass=1.0),),
+                 restitution=Restitution.uniform(1, pair=0.8),
+                 container=Box((12.0, 12.0, 12.0)), gravity=(0.0, 0.0, 0.0),
+                 initial=GivenInitial(x, v))
+
+
+def test_touching_pair_separating_does_not_collide():
+    sim = granular.Simulation(_touching_pair(False))
+    sim.run(time=5.0)
+    assert sim.counters["pair"] == 0
+    assert sim.time == 5.0
+
+
+def test_touching_pair_approaching_collides_immediately():
+    sim = granular.Simulation(_touching_pair(True))
+    sim.run(collisions_per_particle=1.0)
+    assert sim.counters["pair"] == 1
+    assert sim.time == 0.0
+    v = sim.velocities
+    u = 0.6                                  # approach speed along x
+    np.testing.assert_allclose(v[:, 0], [0.3 - 0.9 * u, -0.3 + 0.9 * u], atol=1e-15)
+    sim.run(time=1.0)
+    assert sim.counters["pair"] == 1         # they separate afterwards
+
+
+def test_collapse_error_names_remedies():
+    sim = granular.Simulation(one_sphere_on_static_base(Stabilisers(wall_speed=None,
+                                                                   base_rest_speed=None)))
+    with pytest.raises(CollapseError, match="Stabilisers"):
+        sim.run(events=10 ** 7)
