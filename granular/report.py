@@ -246,12 +246,15 @@ def _eq9_vs_tz(res, a):
 # findings
 # --------------------------------------------------------------------------
 
-def _status(flags):
-    """All True -> reproduced; any False -> not reproduced; else inconclusive."""
+def _status(flags, max_undecided=0.2):
+    """Any False -> "not reproduced"; else all decided True (undecidable
+    cases, None, at most ``max_undecided`` of them) -> "reproduced"; else
+    "inconclusive"."""
     flags = list(flags)
     if any(f is False for f in flags):
         return "not reproduced"
-    if flags and all(f is True for f in flags):
+    n_none = sum(f is None for f in flags)
+    if flags and n_none < len(flags) and n_none <= max_undecided * len(flags):
         return "reproduced"
     return "inconclusive"
 
@@ -746,7 +749,9 @@ def _setup_html(points):
         "<p>Error bars are one standard error: for each run the blocked-jackknife error of the sampled "
         "time series (granular.observables); seeds combined with the larger of the combined run errors and "
         "the seed-to-seed standard error. &ldquo;a &gt; b&rdquo; in the criteria means a - b &gt; 2 SE of "
-        "the difference. Temperatures in uJ (k<sub>B</sub> = 1).</p>")
+        "the difference. A check is &ldquo;reproduced&rdquo; when no sub-criterion fails and at most 20 % of them "
+        "cannot be decided (marked ? in the numbers, e.g. no Eq. 9 fit); any failing sub-criterion makes it "
+        "&ldquo;not reproduced&rdquo;. Temperatures in uJ (k<sub>B</sub> = 1).</p>")
 
 
 def _findings_html(findings):

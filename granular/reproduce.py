@@ -45,9 +45,6 @@ STUDY_TITLES = {"A": "Study A: composition (d2/d1 = 0.8, m2/m1 = 0.512)",
                 "C": "Study C: size ratio (m2/m1 = 1, n1 = n2 = 525)",
                 "W": "Wall-stabiliser threshold (d2/d1 = 0.1, m2/m1 = 1)"}
 
-#: relative cost per (particle x collision per particle), measured on this engine
-#: (granular.bench-style runs of each point, 2026): only used to order submissions.
-_COST_FACTOR = {"A": 1.0, "B": 1.0, "C": 1.0}
 
 
 def _protocol(equilibrate, sample, every=10.0):
@@ -214,8 +211,9 @@ def build_jobs(quick=False, seeds=None, scale=1.0, wall_study=True, scale_partic
         idx = []
         for s in seeds:
             scene = pt.scene(seed=s, scale_particles=scale_particles)
-            cost = scene.n_particles * (protocol.equilibrate + protocol.sample) * _cost_factor(pt)
-            jobs.append(Job(scene, protocol, r_bins, z_bins, None, label=f"{pt.study}: {pt.label} (seed {s})",
+            cost = (protocol.equilibrate + protocol.sample) * _cost_factor(pt) * scale_particles
+            zb, zm = _grid_height(pt, z_bins)
+            jobs.append(Job(scene, protocol, r_bins, zb, zm, label=f"{pt.study}: {pt.label} (seed {s})",
                             tags={"study": pt.study, "value": pt.value, "seed": s}, cost=cost))
             idx.append(len(jobs) - 1)
         plan.append((pt, idx))
@@ -225,15 +223,26 @@ def build_jobs(quick=False, seeds=None, scale=1.0, wall_study=True, scale_partic
             scene = pt.scene(seed=0, scale_particles=scale_particles)
             # wall seconds per simulated second measured: 0.2 / 0.5 / 1.3 (1e-2 / 1e-3 / 1e-4 m/s)
             per_s = {1e-2: 0.2, 1e-3: 0.5, 1e-4: 1.3}.get(pt.value, 1.0)
-            cost = (wp.equilibrate_time + wp.sample_time) * per_s * scene.n_particles / 1050.0
+            cost = (wp.equilibrate_time + wp.sample_time) * per_s * scale_particles
             jobs.append(Job(scene, wp, r_bins, z_bins, None, label=f"W: {pt.label}",
                             tags={"study": "W", "value": pt.value, "seed": 0}, cost=cost))
             plan.append((pt, [len(jobs) - 1]))
     return jobs, plan
 
 
+def _grid_height(pt, z_bins):
+    """(z_bins, z_max) of a point's grid: the default (30 diameters, 2.5 mm bins
+    for d1 = 5 mm) for study A, whose maps are Figs. 2, 3, 5; 0.45 m for studies B
+    and C (3 x the bins, same width): the lightest component of B (m2/m1 = 0.01,
+    scale height T2 / (m2 g) ~ 0.14 m) needs it, and C shares its d2/d1 = 1 point
+    with B (one scene, one grid, one run)."""
+    if pt.study in ("B", "C"):
+        return 3 * z_bins, 0.45 - 1.74e-3
+    return z_bins, None
+
+
 def _cost_factor(pt):
-    """Relative wall seconds per (particle x collision per particle) of a point.
+    """Estimated wall seconds per collision per particle of a point (one core).
 
     Measured on this engine (seconds per 1000 collisions per particle, one
     core, wall_speed 1e-3): A 1.3 / 1.5 / 1.8; B 0.7 (m2/m1 = 0.01), 1.4,
@@ -243,7 +252,7 @@ def _cost_factor(pt):
     table = {("A", 525.0): 1.3, ("A", 350.0): 1.5, ("A", 175.0): 1.8,
              ("B", 0.01): 0.7, ("B", 0.125): 1.4, ("B", 0.25): 1.8, ("B", 0.5): 1.6, ("B", 1.0): 1.6,
              ("C", 1.0): 1.6, ("C", 0.8): 1.8, ("C", 0.5): 2.0, ("C", 0.1): 0.7}
-    return table.get((pt.study, float(pt.value)), 1.6) / 1.6 / 1000.0
+    return table.get((pt.study, float(pt.value)), 1.6) / 1000.0
 
 
 # --------------------------------------------------------------------------

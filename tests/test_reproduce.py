@@ -1,0 +1,117 @@
+"""granular.reproduce + granular.report: state points, seed combination, a tiny reproduction."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from granular.sampling import synthetic_results
+
+reproduce = pytest.importorskip("granular.reproduce")
+report = pytest.importorskip("granular.report")
+
+
+def test_the_twelve_state_points():
+    pts = reproduce.paper_points()
+    assert [p.study for p in pts].count("A") == 3
+    assert [p.study for p in pts].count("B") == 5
+    assert [p.study for p in pts].count("C") == 4
+    scenes = [p.scene() for p in pts]
+    digests = [s.digest() for s in scenes]
+    assert len(set(digests)) == 11                      # B m2/m1 = 1 is C d2/d1 = 1
+    b1 = next(i for i, p in enumerate(pts) if p.study == "B" and p.value == 1.0)
+    c1 = next(i for i, p in enumerate(pts) if p.study == "C" and p.value == 1.0)
+    assert digests[b1] == digests[c1]
+    a = scenes[0]
+    assert a.container.radius == pytest.approx(0.0725)
+    assert a.base.frequency == 50.0 and a.base.amplitude == pytest.approx(1.74e-3)
+    assert a.species[0].diameter == 5e-3 and a.species[0].density == 2500.0
+    assert a.species[1].mass / a.species[0].mass == pytest.approx(0.512)
+    assert a.restitution.pair[0][0] == 0.91 and a.restitution.wall[0] == 0.68 and a.restitution.base[0] == 0.88
+    c01 = scenes[-1]
+    assert c01.species[1].diameter == pytest.approx(5e-4) and c01.species[1].mass == pytest.approx(c01.species[0].mass)
+
+
+def test_jobs_and_protocols():
+    jobs, plan = reproduce.build_jobs(quick=False)
+    assert len(plan) == 12 + 3 and all(len(idx) == 2 for _, idx in plan[:12])
+    p = jobs[0].protocol
+    assert (p.equilibrate, p.sample, p.sample_every) == (5000, 24000, 10)
+    assert len({j.key for j in jobs}) == 11 * 2 + 3
+    qjobs, qplan = reproduce.build_jobs(quick=True)
+    q = qjobs[0].protocol
+    assert (q.equilibrate, q.sample, q.sample_every) == (300, 1500, 10)
+    assert all(len(idx) == 1 for _, idx in qplan)
+    walls = [j for j in qjobs if j.tags["study"] == "W"]
+    assert sorted(j.scene.stabilisers.wall_speed for j in walls) == [1e-4, 1e-3, 1e-2]
+
+
+def test_monolayer_cover():
+    for n1, n2 in reproduce.STUDY_A:
+        cover, hexf = report.monolayer_cover(n1, n2, 5e-3, 4e-3, 0.0725)
+        assert 0.75 < cover < 0.9 and 0.85 < hexf < 1.0
+
+
+def test_combine_results():
+    r1, r2 = synthetic_results(n_samples=40, seed=1), synthetic_results(n_samples=40, seed=2)
+    c = reproduce.combine_results([r1, r2])
+    assert c.n_samples == 80
+    assert np.allclose(c.mean("T"), 0.5 * (r1.mean("T") + r2.mean("T")))
+    within = np.sqrt(r1.stderr("T") ** 2 + r2.stderr("T") ** 2) / 2
+    assert np.all(c.stderr("T") >= within - 1e-18)
+    assert (c.ledger.count == r1.ledger.count + r2.ledger.count).all()
+    assert reproduce.combine_results([r1]) is r1
+
+
+def test_tiny_reproduce_writes_full_report(tmp_path):
+    out = tmp_path / "report"
+    res = reproduce.reproduce(out, quick=True, scale=0.05, scale_particles=0.4, workers=0,
+                              cache_dir=tmp_path / "cache", progress=False)
+    index = out / "index.html"
+    text = index.read_text()
+    first = text.split("<body>", 1)[1].lstrip()
+    assert first.startswith('<p class="warn">TEST-SIZE RUN')
+    for key in report.FIGURES:
+        assert (out / f"{key}.png").stat().st_size > 1000, key
+        assert f'src="{key}.png"' in text
+    assert "missing" not in text and "Figure errors" not in text
+    assert (out / "table1.md").exists() and (out / "wall_Tz.png").exists()
+    findings = json.loads((out / "findings.json").read_text())
+    assert len(findings) >= 12
+    assert {f["status"] for f in findings} <= {"reproduced", "not reproduced", "inconclusive"}
+    ids = {f["id"] for f in findings}
+    for need in ("T1>T2", "Tz>Tx~Ty", "Tz-minimum-A", "convection", "heights", "T1-min-mass",
+                 "dE21-sign", "size-temps", "eq9"):
+        assert need in ids
+    assert all(f["criterion"] and f["numbers"] for f in findings)
+    for f in findings:                                   # every finding is a row of the table
+        assert html_escape(f["finding"]) in text
+    assert "Total wall time of this reproduction" in text
+    assert "d1 = 5 mm. The paper does not state d1" in text
+    assert re.search(r"Wall-collapse threshold study", text)
+    t = res["timing"]
+    assert t["n_failed"] == 0 and t["n_run"] == 11 + 3 and t["n_cached"] == 0
+    # everything is cached now: the same sweep again simulates nothing
+    from granular.sweep import run_sweep
+
+    jobs, _ = reproduce.build_jobs(quick=True, scale=0.05, scale_particles=0.4)
+    again = run_sweep(jobs, tmp_path / "cache", workers=0, progress=False)
+    assert again.n_run == 0 and again.n_cached == 14 and again.where == "cache only"
+
+
+def html_escape(s):
+    import html
+    return html.escape(s)
+
+
+def test_cli_help_hides_test_options(capsys):
+    from granular.cli import build_parser
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["reproduce", "--help"])
+    h = capsys.readouterr().out
+    assert "--quick" in h and "--scheduler" in h and "--workers" in h and "--cache" in h
+    assert "--scale" not in h
+    args = build_parser().parse_args(["reproduce", "--quick", "--scale", "0.1", "--workers", "0"])
+    assert args.quick and args.scale == 0.1 and args.workers == 0

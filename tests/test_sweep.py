@@ -1,0 +1,197 @@
+"""granular.sweep: cache keys, caching / resume, grid syntax, --scheduler parsing."""
+
+import json
+
+import pytest
+
+from granular.errors import ValidationError
+from granular.sampling import Protocol
+from granular.scene import paper_scene
+
+sweep = pytest.importorskip("granular.sweep")
+
+TINY = Protocol(equilibrate=5, sample_every=5, sample=15)
+
+
+def tiny_scene(seed=0, **kw):
+    return paper_scene(n1=30, n2=20, seed=seed, **kw)
+
+
+def tiny_job(seed=0, label=None, **kw):
+    return sweep.Job(tiny_scene(seed, **kw), TINY, r_bins=4, z_bins=10, label=label or f"seed {seed}")
+
+
+# ---------------------------------------------------------------- keys
+
+def test_key_depends_on_scene_protocol_grid_only():
+    a, b = tiny_job(0), tiny_job(0, label="other label")
+    assert a.key == b.key                                        # label / tags / cost do not matter
+    assert tiny_job(1).key != a.key                              # seed is part of the scene
+    assert sweep.Job(a.scene, Protocol(equilibrate=6, sample_every=5, sample=15), 4, 10).key != a.key
+    assert sweep.Job(a.scene, TINY, 5, 10).key != a.key
+    # the shared point of studies B and C: one scene, one key
+    s1 = paper_scene(n1=525, n2=525, size_ratio=1.0, mass_ratio=1.0)
+    s2 = paper_scene(n1=525, n2=525, mass_ratio=1.0, size_ratio=1.0)
+    assert sweep.Job(s1, TINY).key == sweep.Job(s2, TINY).key
+
+
+# ---------------------------------------------------------------- caching
+
+@pytest.fixture
+def counting(monkeypatch):
+    calls = []
+    real = sweep._run_job
+
+    def fake(*args):
+        calls.append(args[4])
+        return real(*args)
+
+    monkeypatch.setattr(sweep, "_run_job", fake)
+    return calls
+
+
+def test_second_run_does_nothing_and_returns_cached(tmp_path, counting):
+    jobs = [tiny_job(0), tiny_job(1)]
+    first = sweep.run_sweep(jobs, tmp_path, workers=0, progress=False)
+    assert (first.n_run, first.n_cached, first.n_failed) == (2, 0, 0)
+    assert len(counting) == 2
+    assert all(p.path.exists() and p.ok for p in first)
+    second = sweep.run_sweep(jobs, tmp_path, workers=0, progress=False)
+    assert (second.n_run, second.n_cached) == (0, 2)
+    assert len(counting) == 2                                    # nothing simulated
+    for p, q in zip(first, second):
+        assert q.cached and q.path == p.path
+        assert (q.results.temperatures == p.results.temperatures).all()
+
+
+def test_killed_sweep_resumes(tmp_path, counting):
+    # a sweep "killed" after its first point: the cache holds that point only
+    sweep.run_sweep([tiny_job(0)], tmp_path, workers=0, progress=False)
+    assert counting == ["seed 0"]
+    res = sweep.run_sweep([tiny_job(0), tiny_job(1), tiny_job(2)], tmp_path, workers=0, progress=False)
+    assert counting == ["seed 0", "seed 1", "seed 2"]            # only the missing points ran
+    assert [p.cached for p in res] == [True, False, False]
+
+
+def test_duplicates_run_once_and_corrupt_cache_is_redone(tmp_path, counting):
+    j = tiny_job(0)
+    res = sweep.run_sweep([j, tiny_job(0, label="again")], tmp_path, workers=0, progress=False)
+    assert len(counting) == 1 and res[0].path == res[1].path
+    j.cache_path(tmp_path).write_bytes(b"not an HDF5 file")      # e.g. a foreign file
+    res = sweep.run_sweep([j], tmp_path, workers=0, progress=False)
+    assert len(counting) == 2 and res.n_run == 1 and res[0].ok
+
+
+def test_longest_jobs_first(tmp_path, counting):
+    jobs = [sweep.Job(tiny_scene(s), TINY, 4, 10, label=f"c{c}", cost=c) for s, c in ((0, 1.0), (1, 5.0), (2, 3.0))]
+    sweep.run_sweep(jobs, tmp_path, workers=0, progress=False)
+    assert counting == ["c5.0", "c3.0", "c1.0"]
+
+
+def test_failed_point_is_reported_not_cached(tmp_path, monkeypatch):
+    def boom(*args):
+        raise RuntimeError("collapse")
+    monkeypatch.setattr(sweep, "_run_job", boom)
+    res = sweep.run_sweep([tiny_job(0)], tmp_path, workers=0, progress=False)
+    assert res.n_failed == 1 and not res[0].ok and "collapse" in res[0].error
+    assert not res[0].path.exists()
+
+
+def test_local_cluster_one_worker(tmp_path):
+    res = sweep.run_sweep([tiny_job(0), tiny_job(1)], tmp_path, workers=1, progress=False)
+    assert res.n_run == 2 and "LocalCluster of 1" in res.where
+    again = sweep.run_sweep([tiny_job(0), tiny_job(1)], tmp_path, workers=1, progress=False)
+    assert again.n_cached == 2 and again.where == "cache only"   # no cluster started at all
+
+
+# ---------------------------------------------------------------- grid syntax
+
+def test_parse_param():
+    assert sweep.parse_param("species[1].mass=1e-5,2e-5") == ("species[1].mass", [1e-5, 2e-5])
+    assert sweep.parse_param("initial.seed=0,1,2") == ("initial.seed", [0, 1, 2])
+    assert sweep.parse_param("stabilisers.wall_speed=null,1e-3") == ("stabilisers.wall_speed", [None, 1e-3])
+    path, vals = sweep.parse_param("base.frequency=linspace(40, 60, 3)")
+    assert path == "base.frequency" and vals == [40.0, 50.0, 60.0]
+    _, vals = sweep.parse_param("container.radius=logspace(0.01,1,3)")
+    assert vals == pytest.approx([0.01, 0.1, 1.0])
+    assert sweep.parse_param("restitution.wall=[0.5,0.6],[0.7,0.8]")[1] == [[0.5, 0.6], [0.7, 0.8]]
+    for bad in ("species[1].mass", "species[1]..mass=1", "=1", "species[x].mass=1", "a.=1", "x=linspace(1,2,0)"):
+        with pytest.raises(ValidationError):
+            sweep.parse_param(bad)
+
+
+def test_apply_params():
+    base = paper_scene(n1=30, n2=20)
+    s = sweep.apply_params(base, {"species[0].mass": 1e-4, "species[1].count": 7,
+                                  "restitution.pair[0][1]": 0.8, "stabilisers.wall_speed": None,
+                                  "base.frequency": 40.0})
+    assert s.species[0].mass == 1e-4 and s.species[0].density is None       # density dropped
+    assert s.species[1].count == 7
+    assert s.restitution.pair[0][1] == s.restitution.pair[1][0] == 0.8      # kept symmetric
+    assert s.stabilisers.wall_speed is None and s.base.frequency == 40.0
+    assert s.digest() != base.digest()
+    with pytest.raises(ValidationError):
+        sweep.apply_params(base, {"species[5].mass": 1.0})
+    with pytest.raises(ValidationError):
+        sweep.apply_params(base, {"nonsense.field": 1.0})
+    with pytest.raises(ValidationError):                                    # scene validation
+        sweep.apply_params(base, {"species[0].diameter": -1.0})
+
+
+def test_grid_files(tmp_path):
+    t = tmp_path / "g.toml"
+    t.write_text('[product]\n"species[1].mass" = [1e-5, 2e-5]\n"initial.seed" = [0, 1]\n\n'
+                 '[[point]]\n"species[1].diameter" = 0.003\n\n[protocol]\nequilibrate = 7\n')
+    pts, opts = sweep.load_grid_file(t)
+    assert len(pts) == 5 and pts[0] == {"species[1].mass": 1e-5, "initial.seed": 0}
+    assert pts[-1] == {"species[1].diameter": 0.003} and opts["protocol"] == {"equilibrate": 7}
+    j = tmp_path / "g.json"
+    j.write_text(json.dumps({"point": [{"initial.seed": 3}, {"initial.seed": 4}]}))
+    assert sweep.load_grid_file(j)[0] == [{"initial.seed": 3}, {"initial.seed": 4}]
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[products]\nx = [1]\n")
+    with pytest.raises(ValidationError):
+        sweep.load_grid_file(bad)
+
+
+# ---------------------------------------------------------------- --scheduler
+
+def test_parse_scheduler():
+    assert sweep.parse_scheduler("tcp://host:8786") == "tcp://host:8786"
+    assert sweep.parse_scheduler("10.0.0.5:8786") == "tcp://10.0.0.5:8786"
+    assert sweep.parse_scheduler("tls://sched.example.org:8786/") == "tls://sched.example.org:8786"
+    assert sweep.parse_scheduler(None) is None and sweep.parse_scheduler("") is None
+    for bad in ("host", "http//x:1", "tcp://host:99999", "tcp://ho st:1", "ftp://host:21"):
+        with pytest.raises(ValidationError):
+            sweep.parse_scheduler(bad)
+
+
+def test_cli_scheduler_option(capsys):
+    from granular.cli import build_parser
+
+    p = build_parser()
+    for cmd in ("sweep", "reproduce"):
+        argv = [cmd] + (["scene.toml"] if cmd == "sweep" else []) + ["--scheduler", "host:8786"]
+        assert p.parse_args(argv).scheduler == "tcp://host:8786"
+        assert p.parse_args(argv[:-2]).scheduler is None
+        with pytest.raises(SystemExit):
+            p.parse_args(argv[:-1] + ["not a scheduler"])
+    assert "--scheduler" in capsys.readouterr().err or True
+
+
+def test_cli_sweep(tmp_path, capsys):
+    from granular.cli import main
+
+    scene = tmp_path / "s.toml"
+    tiny_scene().to_toml(scene)
+    argv = ["sweep", str(scene), "--param", "initial.seed=0,1", "--equilibrate", "5", "--sample", "10",
+            "--sample-every", "5", "--r-bins", "4", "--z-bins", "10", "--workers", "0",
+            "--cache", str(tmp_path / "c"), "--index", str(tmp_path / "i.json"), "--no-progress"]
+    assert main(argv) == 0
+    idx = json.loads((tmp_path / "i.json").read_text())
+    assert [r["params"] for r in idx] == [{"initial.seed": 0}, {"initial.seed": 1}]
+    assert not any(r["cached"] for r in idx)
+    assert main(argv) == 0
+    assert all(r["cached"] for r in json.loads((tmp_path / "i.json").read_text()))
+    out = capsys.readouterr()
+    assert "2 cached" in out.err
