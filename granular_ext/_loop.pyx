@@ -84,10 +84,13 @@ cdef class Engine:
     cdef int* cprev
     cdef int* cc          # 3 cell coordinates per particle
     # candidate events
-    cdef object _pt, _pj, _pc, _bt, _bk, _bre, _ct, _cd
+    cdef object _pt, _pj, _pc, _bt, _bk, _bre, _ct, _cd, _pt2, _pj2, _pc2
     cdef double* pt
     cdef int* pj
     cdef int64_t* pc
+    cdef double* pt2     # second-earliest pair collision: a cheap fallback when the
+    cdef int* pj2        # earliest one is invalidated by its partner's collision
+    cdef int64_t* pc2
     cdef double* bt
     cdef int* bk
     cdef int* bre
@@ -177,6 +180,12 @@ cdef class Engine:
         self._bre = np.zeros(self.N, dtype=np.int32)
         self._ct = np.full(self.N, INFINITY)
         self._cd = np.full(self.N, -1, dtype=np.int32)
+        self._pt2 = np.full(self.N, INFINITY)
+        self._pj2 = np.full(self.N, -1, dtype=np.int32)
+        self._pc2 = np.zeros(self.N, dtype=np.int64)
+        self.pt2 = <double*>cnp.PyArray_DATA(self._pt2)
+        self.pj2 = <int*>cnp.PyArray_DATA(self._pj2)
+        self.pc2 = <int64_t*>cnp.PyArray_DATA(self._pc2)
         self.pt = <double*>cnp.PyArray_DATA(self._pt)
         self.pj = <int*>cnp.PyArray_DATA(self._pj)
         self.pc = <int64_t*>cnp.PyArray_DATA(self._pc)
@@ -445,7 +454,7 @@ cdef class Engine:
 
     cdef void _scan_cells(self, int i, int* ix, double* sx, int nx, int* iy, double* sy,
                           int ny, int* iz, double* sz, int nz, double* best,
-                          int* partner) noexcept:
+                          int* partner, double* best2, int* partner2) noexcept:
         # hot loop: everything in locals so the compiler keeps it in registers
         cdef Particle* P = self.P
         cdef int* head = self.head
@@ -458,7 +467,8 @@ cdef class Engine:
         cdef double gx = self.g[0], gy = self.g[1], gz = self.g[2]
         cdef double dx, dy, dz, dvx, dvy, dvz, ox, oy, oz
         cdef bint has_g = self.has_g
-        cdef int u, w, z, j, pbest = partner[0]
+        cdef int u, w, z, j, pbest = partner[0], p2 = partner2[0]
+        cdef double tb2 = best2[0]
         cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1], base_z, base_y
         for z in range(nz):
             base_z = n01 * iz[z]
@@ -492,20 +502,28 @@ cdef class Engine:
                             c = dx * dx + dy * dy + dz * dz - sig * sig
                             if c <= 0.0:
                                 # touching or overlapping by rounding, approaching
-                                if T < tb:
-                                    tb = T
-                                    pbest = j
+                                dt = T
                             else:
                                 aa = dvx * dvx + dvy * dvy + dvz * dvz
                                 disc = bb * bb - aa * c
                                 if disc > 0.0:
                                     dt = T + c / (-bb + sqrt(disc))
-                                    if dt < tb:
-                                        tb = dt
-                                        pbest = j
+                                else:
+                                    dt = INFINITY
+                            if dt < tb2:
+                                if dt < tb:
+                                    tb2 = tb
+                                    p2 = pbest
+                                    tb = dt
+                                    pbest = j
+                                else:
+                                    tb2 = dt
+                                    p2 = j
                         j = cnext[j]
         best[0] = tb
         partner[0] = pbest
+        best2[0] = tb2
+        partner2[0] = p2
 
     cdef int _predict_boundaries(self, int i) except -1:
         cdef Particle* q = &self.P[i]
@@ -537,16 +555,19 @@ cdef class Engine:
         cdef double sx[3]
         cdef double sy[3]
         cdef double sz[3]
-        cdef int nx, ny, nz, partner = -1
-        cdef double best = INFINITY
+        cdef int nx, ny, nz, partner = -1, partner2 = -1
+        cdef double best = INFINITY, best2 = INFINITY
         self._advance(i, self.t_now)
         nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
         ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
         nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
-        self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner)
+        self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner, &best2, &partner2)
         self.pt[i] = best
         self.pj[i] = partner
         self.pc[i] = self.ncoll[partner] if partner >= 0 else 0
+        self.pt2[i] = best2
+        self.pj2[i] = partner2
+        self.pc2[i] = self.ncoll[partner2] if partner2 >= 0 else 0
         self._predict_boundaries(i)
         self._predict_crossing(i)
         self._schedule(i)
@@ -670,8 +691,8 @@ cdef class Engine:
         cdef double sx[3]
         cdef double sy[3]
         cdef double sz[3]
-        cdef int nx, ny, nz, partner = -1
-        cdef double best = INFINITY
+        cdef int nx, ny, nz, partner, partner2
+        cdef double best, best2
         cdef int dirc = self.cd[i]
         cdef int k = dirc >> 1
         cdef int up = dirc & 1
@@ -700,11 +721,22 @@ cdef class Engine:
         else:
             nz = self._layer(2, layer, iz, sz)
         if nx > 0 and ny > 0 and nz > 0:
-            self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner)
-            if best < self.pt[i]:
+            # merge the new neighbours into the two earliest candidates
+            best, partner = self.pt[i], self.pj[i]
+            best2, partner2 = self.pt2[i], self.pj2[i]
+            self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner, &best2, &partner2)
+            if partner != self.pj[i] or best != self.pt[i]:
+                if partner2 == self.pj[i] and best2 == self.pt[i]:
+                    self.pc2[i] = self.pc[i]        # the old earliest became second
+                elif partner2 >= 0:
+                    self.pc2[i] = self.ncoll[partner2]
                 self.pt[i] = best
                 self.pj[i] = partner
                 self.pc[i] = self.ncoll[partner]
+            elif partner2 != self.pj2[i] or best2 != self.pt2[i]:
+                self.pc2[i] = self.ncoll[partner2]
+            self.pt2[i] = best2
+            self.pj2[i] = partner2
         self._predict_crossing(i)
         self._schedule(i)
         return 0
@@ -748,7 +780,17 @@ cdef class Engine:
             j = self.pj[i]
             if self.ncoll[j] != self.pc[i]:
                 self.n_stale += 1
-                self._predict_full(i)
+                j = self.pj2[i]
+                if j >= 0 and self.ncoll[j] == self.pc2[i]:
+                    # the second candidate is still valid and no other can be earlier
+                    self.pt[i] = self.pt2[i]
+                    self.pj[i] = j
+                    self.pc[i] = self.pc2[i]
+                    self.pt2[i] = INFINITY
+                    self.pj2[i] = -1
+                    self._schedule(i)
+                else:
+                    self._predict_full(i)
             else:
                 self._collide_pair(i, j, T)
         elif self.bt[i] <= self.ct[i]:
@@ -866,12 +908,12 @@ cdef class Engine:
         old2new = np.empty(N, dtype=np.int32)
         old2new[order] = ident
         for arr in (self._P, self._species, self._mass, self._ncoll, self._pt, self._pc,
-                    self._bt, self._bk, self._bre, self._ct, self._cd, self._perm,
-                    self._pj, self._hp):
+                    self._pt2, self._pc2, self._bt, self._bk, self._bre, self._ct, self._cd,
+                    self._perm, self._pj, self._pj2, self._hp):
             arr[...] = arr[order]
         cc3 = self._cc.reshape(N, 3)
         cc3[...] = cc3[order]
-        for arr in (self._pj, self._hi):
+        for arr in (self._pj, self._pj2, self._hi):
             m = arr >= 0
             arr[m] = old2new[arr[m]]
         self._head[...] = -1
@@ -882,7 +924,7 @@ cdef class Engine:
         return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
                 "ncoll": self._ncoll, "head": self._head, "cnext": self._cnext,
                 "cprev": self._cprev, "cc": self._cc, "pt": self._pt, "pj": self._pj,
-                "pc": self._pc, "bt": self._bt, "bk": self._bk, "bre": self._bre, "ct": self._ct,
+                "pc": self._pc, "pt2": self._pt2, "pj2": self._pj2, "pc2": self._pc2, "bt": self._bt, "bk": self._bk, "bre": self._bre, "ct": self._ct,
                 "cd": self._cd, "hk": self._hk, "hi": self._hi, "hp": self._hp, "lc": self._lc,
                 "le": self._le, "lec": self._lec}
 
