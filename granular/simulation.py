@@ -81,12 +81,12 @@ def _build_boundaries(scene: Scene) -> list:
     return out
 
 
-def _grid(scene: Scene, positions: np.ndarray):
+def _grid(scene: Scene, positions: np.ndarray, shell: float = 0.0):
     """Cell grid (lower corner, cell size, cells per axis, periodic, box):
-    cells no smaller than the largest diameter; for a cylinder the z range
-    runs from the base's lowest point up to well above the fill, the top layer
-    holding everything above."""
-    d = scene.max_diameter
+    cells no smaller than the largest diameter (plus the neighbour-list
+    shell); for a cylinder the z range runs from the base's lowest point up to
+    well above the fill, the top layer holding everything above."""
+    d = scene.max_diameter + shell
     c = scene.container
     if isinstance(c, Cylinder):
         R = c.radius
@@ -126,7 +126,7 @@ class Simulation:
     the impacts each particle takes part in, ``(2 pair + wall + base) / N``.
     """
 
-    def __init__(self, scene: Scene, *, _state: dict | None = None):
+    def __init__(self, scene: Scene, *, neighbour_list="auto", _state: dict | None = None):
         from granular_ext._loop import Engine
 
         from .rules import ConstantRestitution, overrides_in_python
@@ -170,7 +170,11 @@ class Simulation:
         self.rule = rule
         self.base = next((b for b in self.boundaries if b.kind_name == "base"), None)
 
-        lo, size, n, periodic, box = _grid(scene, positions)
+        shell = self._choose_shell(scene, neighbour_list)
+        if _state is not None and "shell" in _state:
+            shell = float(np.asarray(_state["shell"]))
+        self.shell = shell
+        lo, size, n, periodic, box = _grid(scene, positions, shell)
         if _state is not None and "grid" in _state:      # the grid the state was made on
             lo = tuple(float(x) for x in np.asarray(_state["grid"]["lo"]))
             size = tuple(float(x) for x in np.asarray(_state["grid"]["size"]))
@@ -183,15 +187,43 @@ class Simulation:
             lo, size, n, periodic, box,
             float(st.wall_speed) if st.wall_speed is not None else 0.0,
             float(st.base_rest_speed) if st.base_rest_speed is not None else 0.0,
-            scene.n_species)
+            scene.n_species, shell)
         self.wall_seconds = 0.0
         self._ledger_origin = None
         if _state is not None:
             self._engine.set_state({k: v for k, v in _state.items()
-                                    if k not in ("rule", "wall_seconds", "grid")})
+                                    if k not in ("rule", "wall_seconds", "grid", "shell")})
             if "rule" in _state and hasattr(self.rule, "set_state"):
                 self.rule.set_state(_state["rule"])
             self.wall_seconds = float(_state.get("wall_seconds", 0.0))
+
+    #: neighbour-list shell in units of the largest diameter
+    SHELL = 0.5
+
+    @classmethod
+    def _choose_shell(cls, scene: Scene, neighbour_list) -> float:
+        """Neighbour lists pay off in dense scenes (few, contiguous candidates
+        per prediction), cell crossings in dilute ones (a vibrated bed): "auto"
+        takes lists for a box filled to a packing fraction >= 0.2 that is wide
+        enough for 3 cells of diameter + shell per periodic axis."""
+        d = scene.max_diameter
+        shell = cls.SHELL * d
+        if neighbour_list is False or neighbour_list is None:
+            return 0.0
+        c = scene.container
+        fits = isinstance(c, Box) and all(
+            (not c.periodic[k]) or c.lengths[k] >= 3 * (d + shell) for k in range(3))
+        if neighbour_list is True:
+            if not fits:
+                raise ValidationError("neighbour_list", True,
+                                      "only for a Box at least 3 x (diameter + shell) wide along "
+                                      "each periodic axis")
+            return shell
+        if neighbour_list != "auto":
+            raise ValidationError("neighbour_list", neighbour_list, '"auto", True or False')
+        if fits and scene.particle_volume / c.volume >= 0.2:
+            return shell
+        return 0.0
 
     # ---------------------------------------------------------------- running
     def run(self, events: int | None = None, time: float | None = None,
@@ -337,6 +369,7 @@ class Simulation:
         if hasattr(self.rule, "get_state"):
             st["rule"] = self.rule.get_state()
         st["wall_seconds"] = np.array(self.wall_seconds)
+        st["shell"] = np.array(self.shell)
         st["grid"] = {"lo": np.array(self.grid["lo"], dtype=float),
                       "size": np.array(self.grid["size"], dtype=float),
                       "n": np.array(self.grid["n"], dtype=np.int64)}

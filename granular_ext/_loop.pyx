@@ -117,6 +117,18 @@ cdef class Engine:
     cdef double* le
     cdef double* lec
     # counters
+    # neighbour lists (Verlet lists with a shell, for dense scenes): each particle
+    # lists the particles whose list centres X0 are closer than sigma + shell;
+    # it rebuilds its list when it has moved shell/2 from its centre
+    cdef readonly bint use_nl
+    cdef readonly double shell
+    cdef readonly int K
+    cdef object _nl, _nn, _X0
+    cdef int* nl          # entries j * 27 + image-shift code
+    cdef int* nn
+    cdef double* X0
+    cdef double shv[27][3]
+    cdef readonly int64_t n_nlist
     cdef readonly int64_t n_events, n_pair, n_wall, n_base, n_cell, n_recheck
     cdef readonly int64_t n_stale, n_wstab, n_bstab, n_graze
     # collapse detection
@@ -131,7 +143,8 @@ cdef class Engine:
     def __init__(self, positions, velocities, radii, species, masses, gravity,
                  list boundaries, CollisionRule rule, bint rule_python, bpython,
                  cell_lo, cell_size, cell_n, periodic, box,
-                 double wall_speed, double base_rest_speed, int n_species):
+                 double wall_speed, double base_rest_speed, int n_species,
+                 double shell=0.0):
         cdef int i, k
         # particle records (64 bytes each) aligned to cache lines
         nrec = len(radii)
@@ -234,8 +247,34 @@ cdef class Engine:
         self.ring_pos = 0
         for i in range(RING):
             self.ring[i] = -1
+        self.shell = shell
+        self.use_nl = shell > 0.0
+        self.n_nlist = 0
+        self.K = 0
+        cdef int sc
+        for sc in range(27):
+            self.shv[sc][0] = ((sc % 3) - 1) * self.box[0]
+            self.shv[sc][1] = (((sc // 3) % 3) - 1) * self.box[1]
+            self.shv[sc][2] = ((sc // 9) - 1) * self.box[2]
+        if self.use_nl:
+            self._X0 = np.zeros(3 * self.N)
+            self.X0 = <double*>cnp.PyArray_DATA(self._X0)
+            self._nn = np.zeros(self.N, dtype=np.int32)
+            self.nn = <int*>cnp.PyArray_DATA(self._nn)
+            self._set_capacity(16)
+            for i in range(self.N):
+                self._wrap(i)
+                for k in range(3):
+                    self.X0[3 * i + k] = self.P[i].p[k]
+        else:
+            self._X0 = np.zeros(0)
+            self._nn = np.zeros(0, dtype=np.int32)
+            self._nl = np.zeros(0, dtype=np.int32)
         for i in range(self.N):
             self._insert_cell(i)
+        if self.use_nl:
+            for i in range(self.N):
+                self._build_list(i, True)
         for i in range(self.N):
             self._predict_full(i)
 
@@ -393,7 +432,10 @@ cdef class Engine:
 
     # ------------------------------------------------------------ prediction
     cdef inline double _pair_time(self, Particle* a, Particle* b, double sx,
-                                  double sy, double sz, double T) noexcept:
+                                  double sy, double sz, double T, double horizon) noexcept:
+        """Contact time of a and b (b's image shifted by s), INFINITY if none or
+        if it is certainly later than T + horizon (then the root is skipped:
+        tau >= c / (-2 b) since sqrt(b^2 - a c) <= -b)."""
         cdef double dt = T - b.t
         cdef double bx, by, bz, ux, uy, uz, dx, dy, dz, dvx, dvy, dvz
         cdef double bb, c, aa, disc, sig
@@ -424,6 +466,8 @@ cdef class Engine:
         c = dx * dx + dy * dy + dz * dz - sig * sig
         if c <= 0.0:
             return T          # touching or overlapping by rounding, approaching
+        if c >= -2.0 * bb * horizon:
+            return INFINITY   # not earlier than the horizon
         aa = dvx * dvx + dvy * dvy + dvz * dvz
         disc = bb * bb - aa * c
         if disc <= 0.0:
@@ -503,6 +547,8 @@ cdef class Engine:
                             if c <= 0.0:
                                 # touching or overlapping by rounding, approaching
                                 dt = T
+                            elif c >= -2.0 * bb * (tb2 - T):
+                                dt = INFINITY      # certainly not among the two earliest
                             else:
                                 aa = dvx * dvx + dvy * dvy + dvz * dvz
                                 disc = bb * bb - aa * c
@@ -558,10 +604,13 @@ cdef class Engine:
         cdef int nx, ny, nz, partner = -1, partner2 = -1
         cdef double best = INFINITY, best2 = INFINITY
         self._advance(i, self.t_now)
-        nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
-        ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
-        nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
-        self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner, &best2, &partner2)
+        if self.use_nl:
+            self._scan_list(i, &best, &partner, &best2, &partner2)
+        else:
+            nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
+            ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
+            nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
+            self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner, &best2, &partner2)
         self.pt[i] = best
         self.pj[i] = partner
         self.pc[i] = self.ncoll[partner] if partner >= 0 else 0
@@ -569,9 +618,201 @@ cdef class Engine:
         self.pj2[i] = partner2
         self.pc2[i] = self.ncoll[partner2] if partner2 >= 0 else 0
         self._predict_boundaries(i)
-        self._predict_crossing(i)
+        if self.use_nl:
+            self._predict_escape(i)
+        else:
+            self._predict_crossing(i)
         self._schedule(i)
         return 0
+
+    # -------------------------------------------------------- neighbour lists
+    cdef void _set_capacity(self, int K) noexcept:
+        cdef int i, k
+        new = np.full(self.N * K, -1, dtype=np.int32)
+        if self.K > 0:
+            old = self._nl.reshape(self.N, self.K)
+            new.reshape(self.N, K)[:, :self.K] = old
+        self._nl = new
+        self.nl = <int*>cnp.PyArray_DATA(self._nl)
+        self.K = K
+
+    cdef inline void _wrap(self, int i) noexcept:
+        cdef int k
+        cdef double f
+        for k in range(3):
+            if self.per[k]:
+                f = floor(self.P[i].p[k] / self.box[k])
+                if f != 0.0:
+                    self.P[i].p[k] -= f * self.box[k]
+
+    cdef inline void _add_entry(self, int i, int entry) noexcept:
+        if self.nn[i] >= self.K:
+            self._set_capacity(2 * self.K)
+        self.nl[i * self.K + self.nn[i]] = entry
+        self.nn[i] += 1
+
+    cdef void _build_list(self, int i, bint only_higher) noexcept:
+        """Find the partners of i's list centre in the 27 cells around it and
+        enter the pair in both lists (at start-up only pairs j > i)."""
+        cdef int ix[3]
+        cdef int iy[3]
+        cdef int iz[3]
+        cdef double sx[3]
+        cdef double sy[3]
+        cdef double sz[3]
+        cdef int nx, ny, nz, u, w, z, j, code
+        cdef double dx, dy, dz, reach, ri = self.P[i].r
+        cdef double* Xi = &self.X0[3 * i]
+        cdef double* Xj
+        nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
+        ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
+        nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
+        for z in range(nz):
+            for w in range(ny):
+                for u in range(nx):
+                    j = self.head[self._cell_index(ix[u], iy[w], iz[z])]
+                    while j >= 0:
+                        if j != i and (not only_higher or j > i):
+                            Xj = &self.X0[3 * j]
+                            dx = Xi[0] - Xj[0] - sx[u]
+                            dy = Xi[1] - Xj[1] - sy[w]
+                            dz = Xi[2] - Xj[2] - sz[z]
+                            reach = ri + self.P[j].r + self.shell
+                            if dx * dx + dy * dy + dz * dz < reach * reach:
+                                code = ((1 if sx[u] > 0 else (-1 if sx[u] < 0 else 0)) + 1
+                                        + 3 * ((1 if sy[w] > 0 else (-1 if sy[w] < 0 else 0)) + 1)
+                                        + 9 * ((1 if sz[z] > 0 else (-1 if sz[z] < 0 else 0)) + 1))
+                                self._add_entry(i, j * 27 + code)
+                                self._add_entry(j, i * 27 + (26 - code))
+                        j = self.cnext[j]
+
+    cdef void _remove_entry(self, int j, int i) noexcept:
+        cdef int k, n = self.nn[j]
+        cdef int* row = &self.nl[j * self.K]
+        for k in range(n):
+            if row[k] // 27 == i:
+                row[k] = row[n - 1]
+                self.nn[j] = n - 1
+                return
+
+    cdef int _rebuild(self, int i, double T) except -1:
+        """Particle i has moved shell/2 from its list centre: recentre it."""
+        cdef int k
+        self._advance(i, T)
+        self._wrap(i)
+        for k in range(self.nn[i]):
+            self._remove_entry(self.nl[i * self.K + k] // 27, i)
+        self.nn[i] = 0
+        self._unlink(i)
+        for k in range(3):
+            self.X0[3 * i + k] = self.P[i].p[k]
+        self._insert_cell(i)
+        self._build_list(i, False)
+        self.n_nlist += 1
+        self._predict_full(i)
+        return 0
+
+    cdef void _scan_list(self, int i, double* best, int* partner, double* best2,
+                         int* partner2) noexcept:
+        """Earliest two pair collisions of i with its listed neighbours.
+
+        Two passes: a branch-free pass computes the gap and approach terms of
+        every neighbour (independent loads the CPU can overlap), the second
+        solves the root only for approaching pairs that can beat the second
+        earliest time found so far."""
+        cdef Particle* P = self.P
+        cdef Particle* a = &P[i]
+        cdef Particle* b
+        cdef int* row = &self.nl[i * self.K]
+        cdef int n = self.nn[i], k, e, j, pbest = partner[0], p2 = partner2[0]
+        cdef double T = a.t, tb = best[0], tb2 = best2[0], tc, dt, sig, disc
+        cdef double dx, dy, dz, dvx, dvy, dvz, hz
+        cdef double ax = a.p[0], ay = a.p[1], az = a.p[2]
+        cdef double avx = a.v[0], avy = a.v[1], avz = a.v[2], ar = a.r
+        cdef double gx = self.g[0], gy = self.g[1], gz = self.g[2]
+        cdef bint has_g = self.has_g
+        cdef double B[64]
+        cdef double C[64]
+        cdef double A[64]
+        cdef int J[64]
+        cdef int m, start = 0
+        while start < n:
+            m = n - start
+            if m > 64:
+                m = 64
+            for k in range(m):
+                e = row[start + k]
+                j = e // 27
+                e = e - 27 * j
+                J[k] = j
+                b = &P[j]
+                dt = T - b.t
+                if has_g:
+                    dx = ax - self.shv[e][0] - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
+                    dy = ay - self.shv[e][1] - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
+                    dz = az - self.shv[e][2] - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
+                    dvx = avx - (b.v[0] + gx * dt)
+                    dvy = avy - (b.v[1] + gy * dt)
+                    dvz = avz - (b.v[2] + gz * dt)
+                else:
+                    dx = ax - self.shv[e][0] - (b.p[0] + b.v[0] * dt)
+                    dy = ay - self.shv[e][1] - (b.p[1] + b.v[1] * dt)
+                    dz = az - self.shv[e][2] - (b.p[2] + b.v[2] * dt)
+                    dvx = avx - b.v[0]
+                    dvy = avy - b.v[1]
+                    dvz = avz - b.v[2]
+                sig = ar + b.r
+                B[k] = dx * dvx + dy * dvy + dz * dvz
+                C[k] = dx * dx + dy * dy + dz * dz - sig * sig
+                A[k] = dvx * dvx + dvy * dvy + dvz * dvz
+            for k in range(m):
+                if B[k] >= 0.0:
+                    continue
+                if C[k] <= 0.0:
+                    tc = T                 # touching or overlapping by rounding, approaching
+                else:
+                    if C[k] >= -2.0 * B[k] * (tb2 - T):
+                        continue           # certainly not among the two earliest
+                    disc = B[k] * B[k] - A[k] * C[k]
+                    if disc <= 0.0:
+                        continue
+                    tc = T + C[k] / (-B[k] + sqrt(disc))
+                if tc < tb2:
+                    if tc < tb:
+                        tb2 = tb
+                        p2 = pbest
+                        tb = tc
+                        pbest = J[k]
+                    else:
+                        tb2 = tc
+                        p2 = J[k]
+            start += m
+        best[0] = tb
+        partner[0] = pbest
+        best2[0] = tb2
+        partner2[0] = p2
+
+    cdef void _predict_escape(self, int i) noexcept:
+        """Earliest time at which i may be shell/2 from its list centre: a safe
+        lower bound from |D| <= |D0| + |v| tau + |g| tau^2 / 2."""
+        cdef Particle* q = &self.P[i]
+        cdef double d0 = 0.0, v2 = 0.0, d, g = 0.0, tau, bd
+        cdef int k
+        for k in range(3):
+            d = q.p[k] - self.X0[3 * i + k]
+            d0 += d * d
+            v2 += q.v[k] * q.v[k]
+        if self.has_g:
+            g = sqrt(self.g[0] * self.g[0] + self.g[1] * self.g[1] + self.g[2] * self.g[2])
+            tau = first_contact(0.5 * self.shell - sqrt(d0), -sqrt(v2), -0.5 * g)
+        else:
+            # straight flight: exact exit of the sphere |D0 + v tau| = shell / 2
+            bd = 0.0
+            for k in range(3):
+                bd += (q.p[k] - self.X0[3 * i + k]) * q.v[k]
+            tau = first_contact(0.25 * self.shell * self.shell - d0, -2.0 * bd, -v2)
+        self.ct[i] = q.t + tau
+        self.cd[i] = -2
 
     # ---------------------------------------------------------------- ledger
     cdef inline void _book(self, int kind, int a, int b, double dE) noexcept:
@@ -801,6 +1042,8 @@ cdef class Engine:
                 self._schedule(i)
             else:
                 self._collide_boundary(i, self.bk[i], T)
+        elif self.use_nl:
+            self._rebuild(i, T)
         else:
             self._cross_cell(i, T)
         return STATUS_OK
@@ -858,6 +1101,10 @@ cdef class Engine:
         g = np.array([self.g[0], self.g[1], self.g[2]])
         out = np.empty((self.N, 3))
         out[self._perm] = P[:, 0:3] + P[:, 3:6] * dt + 0.5 * g * dt * dt
+        for k in range(3):
+            if self.per[k]:          # periodic images back into the box
+                out[:, k] = np.mod(out[:, k], self.box[k])
+                out[out[:, k] >= self.box[k], k] = 0.0
         return out
 
     def velocities(self, double T=-1.0):
@@ -880,7 +1127,8 @@ cdef class Engine:
         return {
             "events": int(self.n_events), "pair": int(self.n_pair), "wall": int(self.n_wall),
             "base": int(self.n_base), "cell": int(self.n_cell), "recheck": int(self.n_recheck),
-            "stale": int(self.n_stale), "wall_stabiliser": int(self.n_wstab),
+            "stale": int(self.n_stale), "neighbour_list": int(self.n_nlist),
+            "wall_stabiliser": int(self.n_wstab),
             "base_stabiliser": int(self.n_bstab), "graze": int(self.n_graze),
             "collisions": int(self.n_pair + self.n_wall + self.n_base),
         }
@@ -916,6 +1164,14 @@ cdef class Engine:
         for arr in (self._pj, self._pj2, self._hi):
             m = arr >= 0
             arr[m] = old2new[arr[m]]
+        if self.use_nl:
+            X = self._X0.reshape(N, 3)
+            X[...] = X[order]
+            self._nn[...] = self._nn[order]
+            L = self._nl.reshape(N, self.K)
+            L[...] = L[order]
+            m = L >= 0
+            L[m] = old2new[L[m] // 27] * 27 + L[m] % 27
         self._head[...] = -1
         for i in range(N):
             self._link(i)
@@ -926,7 +1182,7 @@ cdef class Engine:
                 "cprev": self._cprev, "cc": self._cc, "pt": self._pt, "pj": self._pj,
                 "pc": self._pc, "pt2": self._pt2, "pj2": self._pj2, "pc2": self._pc2, "bt": self._bt, "bk": self._bk, "bre": self._bre, "ct": self._ct,
                 "cd": self._cd, "hk": self._hk, "hi": self._hi, "hp": self._hp, "lc": self._lc,
-                "le": self._le, "lec": self._lec}
+                "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn, "X0": self._X0}
 
     def get_state(self):
         """Every array and scalar of the loop: restoring it continues the run
@@ -937,12 +1193,14 @@ cdef class Engine:
                                     self.n_cell, self.n_recheck, self.n_stale, self.n_wstab,
                                     self.n_bstab, self.n_graze, self.zero_run,
                                     self.win_start_events, self.ring_pos, self.next_reorder,
-                                    self.reorder_every], dtype=np.int64)
+                                    self.reorder_every, self.n_nlist], dtype=np.int64)
         st["ring"] = np.array([self.ring[k] for k in range(RING)], dtype=np.int32)
         return st
 
     def set_state(self, st):
         cdef int k
+        if "nl" in st and self.use_nl and np.asarray(st["nl"]).shape != self._nl.shape:
+            self._set_capacity(np.asarray(st["nl"]).shape[0] // self.N)
         for name, dst in self._arrays().items():
             src = np.asarray(st[name])
             if src.shape != dst.shape or src.dtype != dst.dtype:
@@ -954,7 +1212,7 @@ cdef class Engine:
         (self.n_events, self.n_pair, self.n_wall, self.n_base, self.n_cell, self.n_recheck,
          self.n_stale, self.n_wstab, self.n_bstab, self.n_graze, self.zero_run,
          self.win_start_events, ring_pos, self.next_reorder,
-         self.reorder_every) = (int(x) for x in st["scalars_i"])
+         self.reorder_every, self.n_nlist) = (int(x) for x in st["scalars_i"])
         self.ring_pos = ring_pos
         for k in range(RING):
             self.ring[k] = int(st["ring"][k])
