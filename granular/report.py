@@ -215,6 +215,32 @@ def _tz_profile_minimum(res, a, min_count=400.0):
                     f"{'' if above else ' (rise < 2 SE)'}"}
 
 
+def _count_maxima(res, a, k_sigma=3.0, min_count=400.0):
+    """1 or 2: whether eta_a(z) (3-layer running mean) has two significant maxima."""
+    eta = np.asarray(res.mean("eta_z")[a], dtype=float)
+    se = np.nan_to_num(np.asarray(res.stderr("eta_z")[a], dtype=float))
+    cnt = np.nan_to_num(np.asarray(res.mean("n_z")[a], dtype=float)) * res.n_samples
+    ok = np.isfinite(eta) & (cnt >= min_count)
+    idx = np.nonzero(ok)[0]
+    if len(idx) < 5:
+        return None
+    e = np.where(ok, eta, np.nan)
+    sm = np.convolve(np.nan_to_num(e), np.ones(3) / 3, mode="same")
+    ss = np.sqrt(np.convolve(se ** 2, np.ones(3), mode="same")) / 3
+    good = ok & np.roll(ok, 1) & np.roll(ok, -1)
+    ids = np.nonzero(good)[0]
+    for ii, i in enumerate(ids):
+        for j in ids[ii + 2:]:
+            between = [k for k in ids if i < k < j]
+            if not between:
+                continue
+            kmin = min(between, key=lambda k: sm[k])
+            if (sm[i] - sm[kmin] > k_sigma * math.hypot(ss[i], ss[kmin])
+                    and sm[j] - sm[kmin] > k_sigma * math.hypot(ss[j], ss[kmin])):
+                return 2
+    return 1
+
+
 def _eq9_vs_tz(res, a):
     """Eq. 9 temperature vs the count-weighted T_z over the fit window."""
     fit = res.eq9(a)
@@ -442,6 +468,23 @@ def compute_findings(points):
                         flags, "<dE_2>_1 (uJ): " + ", ".join(nums))
     guard(f_de21_sign)
 
+    def f_two_maxima():
+        """B: two maxima of eta_2(z) for m2/m1 <= 0.25, one above."""
+        flags, nums = [], []
+        for p in B:
+            n_max = _count_maxima(p["results"], 1)
+            want = 2 if p["point"].value <= 0.25 else 1
+            flags.append(None if n_max is None else (n_max >= 2) == (want == 2))
+            nums.append(f"{p['point'].value:g}: {'?' if n_max is None else n_max} maxim"
+                        f"{'um' if n_max == 1 else 'a'} (paper: {want})")
+        return _finding("eta2-two-maxima", "III B 2", "For mass ratios of 0.25 and below, the packing fraction "
+                        "of component 2 has two local maxima (one near the base, one rising with decreasing "
+                        "mass ratio); a single maximum above.",
+                        "two maxima = two heights whose 3-layer mean packing fraction exceeds that of a layer "
+                        "between them by > 3 SE each (layers with >= 400 particle-samples)", flags,
+                        "eta_2(z): " + ", ".join(nums))
+    guard(f_two_maxima)
+
     def f_losses_mass():
         """B: component 1 loses in inter-component and both lose in intra-component collisions."""
         flags, nums = [], []
@@ -600,63 +643,122 @@ def _labels(pts, kind):
     return [p["point"].label for p in pts]
 
 
-def _make_figures(out, points, errors):
+_Z_FIELDS = ("eta_rz", "eta_z", "n_rz", "n_z", "T_rz", "T_z", "velocity", "T_fluct_rz", "T_fluct_z", "psi")
+
+
+def trim_height(res, min_count=20.0):
+    """A copy of ``res`` on a grid cut above the last layer holding >= ``min_count``
+    particle-samples of any species (+2 layers): figures without an empty top."""
+    import attrs
+
+    from .observables import Estimate, Grid
+
+    g = res.grid
+    if "n_z" not in res:
+        return res
+    cnt = np.nan_to_num(np.asarray(res.mean("n_z"), dtype=float)).sum(axis=0) * res.n_samples
+    idx = np.nonzero(cnt >= min_count)[0]
+    k = int(idx[-1]) + 3 if len(idx) else g.z_bins
+    if k >= g.z_bins:
+        return res
+    grid = Grid(g.radius, r_bins=g.r_bins, z_max=g.z_min + k * g.dz, z_bins=k, z_min=g.z_min) \
+        if g.radius is not None else Grid.slab(g.area, z_max=g.z_min + k * g.dz, z_bins=k, z_min=g.z_min)
+    fields = dict(res.fields)
+    for name in _Z_FIELDS:
+        if name in fields:
+            e = fields[name]
+            fields[name] = Estimate(np.asarray(e.mean)[..., :k], np.asarray(e.stderr)[..., :k])
+    return attrs.evolve(res, grid=grid, fields=fields)
+
+
+def _render_task(tmp, name, fn, args, kwargs):
+    """Draw one figure into its own directory; returns (name, [paths])."""
     from . import plots
 
-    def study(s, key=None, reverse=False):
+    d = Path(tmp) / name
+    d.mkdir(parents=True, exist_ok=True)
+    if fn == "summary_T":
+        return name, [_summary_temperature_figure(*args, d / "f.png")]
+    return name, list(getattr(plots, fn)(*args, d, **kwargs))
+
+
+def _figure_tasks(points):
+    def study(s, reverse=True):
         pts = [p for p in points if p["point"].study == s and p["results"] is not None]
         return sorted(pts, key=lambda p: p["point"].value, reverse=reverse)
 
-    A = study("A", reverse=True)
-    B = study("B", reverse=True)
-    C = study("C", reverse=True)
-    W = study("W", reverse=True)
+    A, B, C, W = study("A"), study("B"), study("C"), study("W")
+    res = lambda pts: [trim_height(p["results"]) for p in pts]  # noqa: E731
+    lab = lambda pts: [p["point"].label for p in pts]  # noqa: E731
+    t = []
+    if A:
+        a1 = trim_height(A[0]["results"])
+        t += [("fig02", "plot_velocity_field", (a1,), {"name": "f.png"}),
+              ("fig03", "plot_packing_maps", (a1,), {"name": "f.png"}),
+              ("fig04", "overlay_packing_profiles", (res(A), lab(A)), {"name": "f.png"}),
+              ("fig05", "plot_temperature_maps", (a1,), {"species": 0}),
+              ("fig06", "overlay_temperature_profiles", (res(A), lab(A)),
+               {"component": "all", "name": "f.png", "eq9": False})]
+    if B:
+        t += [("fig07", "overlay_energy_changes", (res(B), [p["point"].value for p in B]),
+               {"xlabel": "m2/m1", "name": "f.png"}),
+              ("fig08", "overlay_packing_profiles", (res(B), lab(B)), {"name": "f.png"}),
+              ("fig09", "overlay_temperature_profiles", (res(B), lab(B)), {"component": "z", "name": "f.png"})]
+    if C:
+        t += [("fig10", "overlay_energy_changes", (res(C), [p["point"].value for p in C]),
+               {"xlabel": "d2/d1", "name": "f.png"}),
+              ("fig11", "overlay_packing_profiles", (res(C), lab(C)), {"name": "f.png"}),
+              ("fig12", "overlay_temperature_profiles", (res(C), lab(C)), {"component": "z", "name": "f.png"}),
+              ("table1", "overlay_collision_table", (res(C), [f"{p['point'].value:g}" for p in C]),
+               {"name": "f.png", "row_title": "Size ratio"})]
+    if W:
+        t += [("wall_eta", "overlay_packing_profiles", (res(W), lab(W)), {"name": "f.png"}),
+              ("wall_Tz", "overlay_temperature_profiles", (res(W), lab(W)), {"component": "z", "name": "f.png"})]
+    if B and C:
+        strip = lambda pts: [{"point": p["point"], "results": p["results"]} for p in pts]  # noqa: E731
+        t.append(("summary_T", "summary_T", (strip(study("B", False)), strip(study("C", False))), {}))
+    return t
+
+
+def _make_figures(out, points, errors, processes=1):
+    """Render every figure (in ``processes`` worker processes if > 1); returns {name: file}."""
+    tmp = out / "_tmp_fig"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(exist_ok=True)
+    tasks = _figure_tasks(points)
     made = {}
 
-    def fig(name, fn):
-        try:
-            paths = fn()
-            png = [Path(x) for x in paths if str(x).endswith(".png")]
-            target = out / f"{name}.png"
-            if png and png[0] != target:
-                shutil.move(str(png[0]), target)
-            for extra in paths:
-                if str(extra).endswith(".md") and Path(extra).exists():
-                    shutil.move(str(extra), out / f"{name}.md")
+    def collect(name, paths):
+        png = [Path(x) for x in paths if str(x).endswith(".png")]
+        target = out / f"{name}.png"
+        if png:
+            shutil.move(str(png[0]), target)
             made[name] = target.name
-        except Exception as e:  # noqa: BLE001 - reported in the page
-            errors.append(f"{name}: {type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}")
+        for extra in paths:
+            if str(extra).endswith(".md") and Path(extra).exists():
+                shutil.move(str(extra), out / f"{name}.md")
 
-    tmp = out / "_tmp_fig"
-    tmp.mkdir(exist_ok=True)
-    res = lambda pts: [p["results"] for p in pts]  # noqa: E731
-    if A:
-        a1 = A[0]["results"]
-        fig("fig02", lambda: plots.plot_velocity_field(a1, tmp, name="f.png"))
-        fig("fig03", lambda: plots.plot_packing_maps(a1, tmp, name="f.png"))
-        fig("fig04", lambda: plots.overlay_packing_profiles(res(A), _labels(A, "A"), tmp, name="f.png"))
-        fig("fig05", lambda: plots.plot_temperature_maps(a1, tmp, species=0))
-        fig("fig06", lambda: plots.overlay_temperature_profiles(res(A), _labels(A, "A"), tmp, component="all",
-                                                                 name="f.png", eq9=False))
-    if B:
-        fig("fig07", lambda: plots.overlay_energy_changes(res(B), [p["point"].value for p in B], tmp,
-                                                          xlabel="m2/m1", name="f.png"))
-        fig("fig08", lambda: plots.overlay_packing_profiles(res(B), _labels(B, "B"), tmp, name="f.png"))
-        fig("fig09", lambda: plots.overlay_temperature_profiles(res(B), _labels(B, "B"), tmp, component="z",
-                                                                 name="f.png"))
-    if C:
-        fig("fig10", lambda: plots.overlay_energy_changes(res(C), [p["point"].value for p in C], tmp,
-                                                          xlabel="d2/d1", name="f.png"))
-        fig("fig11", lambda: plots.overlay_packing_profiles(res(C), _labels(C, "C"), tmp, name="f.png"))
-        fig("fig12", lambda: plots.overlay_temperature_profiles(res(C), _labels(C, "C"), tmp, component="z",
-                                                                 name="f.png"))
-        fig("table1", lambda: plots.overlay_collision_table(res(C), [f"{p['point'].value:g}" for p in C], tmp,
-                                                            name="f.png", row_title="Size ratio"))
-    if W:
-        fig("wall_eta", lambda: plots.overlay_packing_profiles(res(W), _labels(W, "W"), tmp, name="f.png"))
-        fig("wall_Tz", lambda: plots.overlay_temperature_profiles(res(W), _labels(W, "W"), tmp, component="z",
-                                                                   name="f.png"))
-    fig("summary_T", lambda: [_summary_temperature_figure(B, C, tmp / "f.png")])
+    def fail(name, e, tb):
+        errors.append(f"{name}: {type(e).__name__}: {e}\n{tb}")
+
+    if processes > 1 and len(tasks) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=min(processes, len(tasks)),
+                                 mp_context=mp.get_context("spawn")) as ex:
+            futs = {ex.submit(_render_task, str(tmp), *task): task[0] for task in tasks}
+            for fut, name in futs.items():
+                try:
+                    collect(*fut.result())
+                except Exception as e:  # noqa: BLE001 - reported in the page
+                    fail(name, e, "")
+    else:
+        for task in tasks:
+            try:
+                collect(*_render_task(str(tmp), *task))
+            except Exception as e:  # noqa: BLE001
+                fail(task[0], e, traceback.format_exc(limit=3))
     shutil.rmtree(tmp, ignore_errors=True)
     return made
 
@@ -906,22 +1008,31 @@ def _timing_html(points, timing):
     total_run = sum(w for w, _ in walls if math.isfinite(w))
     ev = sum(float(pr.results.counters.get("events", 0)) for _, pr in walls)
     longest = sorted(walls, key=lambda t: -t[0])[:3]
+    by_study = {}
+    for w, pr in walls:
+        st = pr.job.tags.get("study", "?")
+        by_study[st] = by_study.get(st, 0.0) + (w if math.isfinite(w) else 0.0)
+    share = ", ".join(f"{k} {v:.0f} s" for k, v in sorted(by_study.items()))
     return ("<h2>Timing</h2><p>" + PLACEHOLDER + f"Sweep: {timing['sweep_seconds']:.1f} s wall for "
             f"{timing['n_jobs']} jobs ({timing['n_distinct']} distinct runs: {timing['n_run']} run now, "
             f"{timing['n_cached']} from the cache, {timing['n_failed']} failed) on {_e(timing['where'])}; "
-            f"this machine has {timing['cpu_count']} cores, shared with other work, so timings are noisy. "
+            f"this machine has {timing['cpu_count']} cores, shared with other work, so timings are noisy "
+            f"(load average {timing.get('loadavg_start')} at the start, {timing.get('loadavg_end')} at the end "
+            f"of the sweep; 1, 5, 15 min). "
             f"Sum of the runs' own wall times: {total_run:.0f} s ({ev:.3g} events, "
             f"{ev / max(total_run, 1e-9):.3g} events/s per worker). Longest runs: "
-            + "; ".join(f"{_e(pr.job.label)} {w:.1f} s" for w, pr in longest) + ".</p>")
+            + "; ".join(f"{_e(pr.job.label)} {w:.1f} s" for w, pr in longest)
+            + f". Run time by study (sum over runs): {_e(share)}.</p>")
 
 
-def write_report(out_dir, points, timing, settings):
-    """Write index.html, the figures, findings.json and summary.json into ``out_dir``."""
+def write_report(out_dir, points, timing, settings, processes=1):
+    """Write index.html, the figures, findings.json and summary.json into ``out_dir``
+    (figures drawn in ``processes`` processes)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     errors = []
     findings = compute_findings(points)
-    made = _make_figures(out, points, errors)
+    made = _make_figures(out, points, errors, processes=processes)
     parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>granular: Krouskop &amp; Talbot "
              "reproduction</title><style>" + _CSS + "</style></head><body>",
              _first_line(settings),

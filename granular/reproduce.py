@@ -259,6 +259,13 @@ def _cost_factor(pt):
 # the whole reproduction
 # --------------------------------------------------------------------------
 
+def _loadavg():
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:  # pragma: no cover - not on every platform
+        return None
+
+
 def reproduce(out_dir="report", quick=False, seeds=None, scale=1.0, cache_dir=None, workers=None,
               scheduler=None, progress=True, wall_study=True, scale_particles=1.0, log=None):
     """Run (or fetch from the cache) every state point and write the report.
@@ -272,6 +279,7 @@ def reproduce(out_dir="report", quick=False, seeds=None, scale=1.0, cache_dir=No
     from .sweep import run_sweep
 
     t0 = _time.perf_counter()
+    load0 = _loadavg()
     jobs, plan = build_jobs(quick=quick, seeds=seeds, scale=scale, wall_study=wall_study,
                             scale_particles=scale_particles)
     sweep = run_sweep(jobs, cache_dir=cache_dir, workers=workers, scheduler=scheduler,
@@ -287,12 +295,14 @@ def reproduce(out_dir="report", quick=False, seeds=None, scale=1.0, cache_dir=No
     timing = {"sweep_seconds": t_sweep, "n_jobs": len(jobs), "n_distinct": len({j.key for j in jobs}),
               "n_run": sweep.n_run, "n_cached": sweep.n_cached, "n_failed": sweep.n_failed,
               "where": sweep.where, "cpu_count": os.cpu_count(), "workers": workers,
-              "scheduler": scheduler}
+              "scheduler": scheduler, "loadavg_start": load0, "loadavg_end": _loadavg()}
     protocol = jobs[0].protocol
     settings = {"quick": quick, "scale": scale, "scale_particles": scale_particles,
                 "seeds": len(plan[0][1]), "protocol": protocol,
                 "wall_protocol": jobs[-1].protocol if wall_study else None}
-    out = _report.write_report(out_dir, points, timing, settings)
+    nproc = 1 if (workers == 0 and scheduler is None) else (os.cpu_count() or 1) if workers is None \
+        else max(1, min(int(workers), os.cpu_count() or 1))
+    out = _report.write_report(out_dir, points, timing, settings, processes=nproc)
     timing["total_seconds"] = _time.perf_counter() - t0
     _report.write_timing_footer(out["index"], timing)
     out["timing"] = timing
