@@ -256,10 +256,17 @@ class _Executor:
                 fut.release()
 
     def close(self):
+        # short timeouts: after Ctrl-C the workers may be busy in a long run
         if self.client is not None:
-            self.client.close()
+            try:
+                self.client.close(timeout=5)
+            except Exception:  # noqa: BLE001 - closing is best effort
+                pass
         if self.cluster is not None:
-            self.cluster.close()
+            try:
+                self.cluster.close(timeout=5)
+            except Exception:  # noqa: BLE001
+                pass
 
 
 def run_sweep(jobs, cache_dir=None, workers=None, scheduler=None, progress=True, desc="points",
