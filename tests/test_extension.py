@@ -159,7 +159,7 @@ def _inner_cylinder_scene(boundary, R_inner):
     return base.evolve(initial=GivenInitial(x, v), boundaries=(boundary,))
 
 
-def test_python_plane_wall_subclass_matches_compiled_cylinder_wall_behaviour():
+def test_python_boundary_forwarding_to_a_cylinder_wall_matches_compiled():
     """Python boundary overriding nothing compiled: a Boundary that forwards to a
     CylinderWall held as a member (composition) equals the compiled wall."""
     R_in = 0.05

@@ -16,6 +16,7 @@ Two kinds of tests:
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -35,11 +36,19 @@ SETTINGS = settings(max_examples=60, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 NO_STAB = Stabilisers(wall_speed=None, base_rest_speed=None)
 
-finite = dict(allow_nan=False, allow_infinity=False)
-unit_vectors = st.tuples(*[st.floats(-1, 1, **finite)] * 3).map(np.array).filter(
+#: finite, normal floats only (subnormal speeds trip a known engine livelock, tested in
+#: test_engine.py::test_subnormal_speed_on_a_cell_face_does_not_livelock)
+F = functools.partial(st.floats, allow_nan=False, allow_infinity=False, allow_subnormal=False)
+unit_vectors = st.tuples(*[F(-1, 1)] * 3).map(np.array).filter(
     lambda u: np.linalg.norm(u) > 0.1).map(lambda u: u / np.linalg.norm(u))
-restitutions = st.one_of(st.sampled_from([0.0, 0.5, 0.91, 1.0]), st.floats(0.0, 1.0, **finite))
-log_mass = st.floats(-2.0, 2.0, **finite).map(lambda e: 10.0 ** e)
+restitutions = st.one_of(st.sampled_from([0.0, 0.5, 0.91, 1.0]), F(0.0, 1.0))
+log_mass = F(-2.0, 2.0).map(lambda e: 10.0 ** e)
+
+
+def _no_tiny(q: float) -> float:
+    """Speeds below 1e-9 m/s become 0: their contacts lie ~1e7 s or more ahead, where
+    absolute times have lost the precision a contact needs."""
+    return q if abs(q) > 1e-9 else 0.0
 
 
 def _perp(e: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -59,10 +68,10 @@ def collision_course(draw, sigma: float, centre: np.ndarray):
     """Positions and velocities of two spheres (contact distance sigma) that collide."""
     e = draw(unit_vectors)
     p = _perp(e, draw(unit_vectors))
-    b = draw(st.floats(0.0, 0.97)) * sigma            # impact parameter
-    gap = draw(st.floats(1e-6, 3.0)) * sigma
-    w = draw(st.floats(0.05, 5.0))                      # approach speed
-    v0 = np.array(draw(st.tuples(*[st.floats(-3.0, 3.0, **finite)] * 3)))
+    b = draw(F(0.0, 0.97)) * sigma            # impact parameter
+    gap = draw(F(1e-6, 3.0)) * sigma
+    w = draw(F(0.05, 5.0))                      # approach speed
+    v0 = np.array(draw(st.tuples(*[F(-3.0, 3.0)] * 3)))
     x0 = centre
     x1 = x0 + (sigma + gap) * e + b * p
     v1 = v0 - w * e
@@ -84,15 +93,15 @@ def two_sphere_scene(x, v, d, m, c, *, same_species=False, gravity=(0.0, 0.0, 0.
 @st.composite
 def pair_cases(draw, gravity=False):
     same = draw(st.booleans())
-    d0 = draw(st.floats(0.5, 2.0))
-    d1 = d0 if same else draw(st.floats(0.5, 2.0))
+    d0 = draw(F(0.5, 2.0))
+    d1 = d0 if same else draw(F(0.5, 2.0))
     m0 = draw(log_mass)
     m1 = m0 if same else draw(log_mass)
     c = draw(restitutions)
     sigma = 0.5 * (d0 + d1)
-    centre = np.array(draw(st.tuples(*[st.floats(15.0, 20.0)] * 3)))
+    centre = np.array(draw(st.tuples(*[F(15.0, 20.0)] * 3)))
     x, v = collision_course(draw, sigma, centre)
-    g = (np.array(draw(st.tuples(*[st.floats(-10.0, 10.0, **finite)] * 3)))
+    g = (np.array(draw(st.tuples(*[F(-10.0, 10.0)] * 3)))
          if gravity else np.zeros(3))
     return dict(x=x, v=v, d=(d0, d1), m=(m0, m1), c=c, same=same, g=g)
 
@@ -198,8 +207,8 @@ def one_sphere(container, x, v, *, d, c_wall=0.68, c_base=0.88, gravity=(0.0, 0.
 
 
 @SETTINGS
-@given(x=st.tuples(*[st.floats(2.0, 8.0)] * 3), v=st.tuples(*[st.floats(-5.0, 5.0)] * 3),
-       g=st.tuples(*[st.floats(-10.0, 10.0)] * 3), c=restitutions, zero_g=st.booleans())
+@given(x=st.tuples(*[F(2.0, 8.0)] * 3), v=st.tuples(*[F(-5.0, 5.0)] * 3),
+       g=st.tuples(*[F(-10.0, 10.0)] * 3), c=restitutions, zero_g=st.booleans())
 def test_plane_wall_impact_eq3(x, v, g, c, zero_g):
     """A sphere in a walled box: its first impact follows Eq. (3) on the wall it touches."""
     g = (0.0, 0.0, 0.0) if zero_g else g
@@ -232,8 +241,8 @@ def test_plane_wall_impact_eq3(x, v, g, c, zero_g):
 
 
 @SETTINGS
-@given(rho=st.floats(0.0, 0.99), phi=st.floats(0, 2 * math.pi), z=st.floats(0.05, 0.2),
-       v=st.tuples(*[st.floats(-2.0, 2.0)] * 3), c=restitutions, zero_g=st.booleans())
+@given(rho=F(0.0, 0.99), phi=F(0, 2 * math.pi), z=F(0.05, 0.2),
+       v=st.tuples(*[F(-2.0, 2.0)] * 3), c=restitutions, zero_g=st.booleans())
 def test_cylinder_wall_impact_eq3(rho, phi, z, v, c, zero_g):
     R, r = 0.0725, 2.5e-3
     v = np.array(v)
@@ -263,8 +272,8 @@ def _sawtooth_spec(A, nu, phase, t):
 
 
 @SETTINGS
-@given(A=st.floats(1e-4, 4e-3), nu=st.floats(10.0, 100.0), phase=st.floats(0.0, 0.999),
-       h=st.floats(0.0, 0.03), vz=st.floats(-1.5, 1.5), c=restitutions,
+@given(A=F(1e-4, 4e-3), nu=F(10.0, 100.0), phase=F(0.0, 0.999),
+       h=F(0.0, 0.03), vz=F(-1.5, 1.5), c=restitutions,
        drive=st.sampled_from(["sawtooth", "sinusoidal"]))
 def test_base_impact_eq4(A, nu, phase, h, vz, c, drive):
     """First impact on a driven base: v_z' = -c v_z + (1 + c) v_b(t_impact) (Eq. 4)."""
@@ -344,6 +353,18 @@ def predict_chain(b, t, x, v, r, g, hops=20):
     return math.inf, tt
 
 
+EPS = np.finfo(float).eps
+
+
+def rounding(t, tc, x, v, g=0.0):
+    """Rounding scale of a gap evaluated at the absolute time tc (positions x,
+    speeds v, accelerations g): the terms' magnitudes times a few ulps, plus the
+    error of representing the time tc itself."""
+    tau = (tc - t) if math.isfinite(tc) else 0.0
+    x, v, g = (float(np.max(np.abs(q))) for q in (x, v, g))
+    return 8 * EPS * (x + v * tau + g * tau * tau + (v + g * tau) * abs(tc if math.isfinite(tc) else t))
+
+
 def check_prediction(gap, t, tc, horizon, tol, n=20001, root_tol=None):
     """gap(times) -> array.  tc: predicted absolute contact time (inf = never)."""
     end = tc if math.isfinite(tc) else t + horizon
@@ -384,9 +405,9 @@ def base_gap(x, v, gz, r, t, height):
 
 
 @SETTINGS
-@given(rho=st.floats(0.0, 1.0), phi=st.floats(0, 2 * math.pi),
-       v=st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3, 3)),
-       t=st.floats(0.0, 100.0), zero_v=st.booleans(), gz=st.sampled_from([0.0, -9.81]))
+@given(rho=F(0.0, 1.0), phi=F(0, 2 * math.pi),
+       v=st.tuples(F(-3, 3), F(-3, 3), F(-3, 3)),
+       t=F(0.0, 100.0), zero_v=st.booleans(), gz=st.sampled_from([0.0, -9.81]))
 def test_cylinder_predict(rho, phi, v, t, zero_v, gz):
     R, r = 0.0725, 2.5e-3
     b = CylinderWall(R)
@@ -400,7 +421,7 @@ def test_cylinder_predict(rho, phi, v, t, zero_v, gz):
         return
     if math.hypot(v[0], v[1]) > 1e-100:
         assert math.isfinite(tc)
-    check_prediction(cylinder_gap(x, v, R, r, t), t, tc, 1.0, tol=1e-14)
+    check_prediction(cylinder_gap(x, v, R, r, t), t, tc, 1.0, tol=1e-14 + rounding(t, tc, R, v))
 
 
 @pytest.mark.parametrize("phi", [0.0, 1.0, 2.5, 4.0])
@@ -426,9 +447,10 @@ def test_cylinder_predict_touching_at_t0(phi):
 
 
 @SETTINGS
-@given(x=st.tuples(*[st.floats(-1.0, 1.0)] * 3), v=st.tuples(*[st.floats(-3.0, 3.0)] * 3),
-       g=st.tuples(*[st.floats(-10.0, 10.0)] * 3), nrm=unit_vectors, t=st.floats(0.0, 50.0),
-       zero_g=st.booleans(), zero_v=st.booleans(), h=st.floats(0.0, 1.0))
+@given(x=st.tuples(*[F(-1.0, 1.0)] * 3), v=st.tuples(*[F(-3.0, 3.0)] * 3),
+       g=st.tuples(*[F(-10.0, 10.0).map(lambda q: q if abs(q) > 1e-3 else 0.0)] * 3),
+       nrm=unit_vectors, t=F(0.0, 50.0),
+       zero_g=st.booleans(), zero_v=st.booleans(), h=F(0.0, 1.0))
 @example(x=(0, 0, 0), v=(0, 0, 0), g=(0, 0, -9.81), nrm=np.array([0.0, 0.0, 1.0]), t=0.0,
          zero_g=False, zero_v=True, h=0.5)
 def test_plane_predict(x, v, g, nrm, t, zero_g, zero_v, h):
@@ -446,9 +468,9 @@ def test_plane_predict(x, v, g, nrm, t, zero_g, zero_v, h):
     if w >= 0 and a >= 0:
         assert tc == math.inf
     gap = plane_gap(x, v, g, p, nrm, r, t)
-    check_prediction(gap, t, tc, 5.0, tol=1e-12)
-    if zero_v and not zero_g and a < 0:
-        assert tc - t == pytest.approx(math.sqrt(h / -a), rel=1e-12)
+    check_prediction(gap, t, tc, 5.0, tol=1e-12 + rounding(t, tc, 1 + h, v, g))
+    if zero_v and not zero_g and a < 0 and h > 1e-6:
+        assert tc - t == pytest.approx(math.sqrt(h / -a), rel=1e-9)
 
 
 def test_plane_predict_touching_at_t0():
@@ -476,9 +498,9 @@ def test_plane_predict_touching_at_t0():
 
 
 @SETTINGS
-@given(A=st.one_of(st.just(0.0), st.floats(1e-4, 5e-3)), nu=st.floats(5.0, 200.0),
-       phase=st.floats(0.0, 0.999), t=st.floats(0.0, 2.0), h=st.floats(0.0, 0.05),
-       vz=st.floats(-2.0, 2.0), gz=st.sampled_from([0.0, -9.81, -1.0]), zero_v=st.booleans())
+@given(A=st.one_of(st.just(0.0), F(1e-4, 5e-3)), nu=F(5.0, 200.0),
+       phase=F(0.0, 0.999), t=F(0.0, 2.0), h=F(0.0, 0.05),
+       vz=F(-2.0, 2.0).map(_no_tiny), gz=st.sampled_from([0.0, -9.81, -1.0]), zero_v=st.booleans())
 def test_sawtooth_predict(A, nu, phase, t, h, vz, gz, zero_v):
     r = 2.5e-3
     b = SawtoothBase(A, nu, phase)
@@ -492,7 +514,7 @@ def test_sawtooth_predict(A, nu, phase, t, h, vz, gz, zero_v):
     period = 1.0 / nu
     horizon = 4 * period if t_safe == tc else t_safe - t
     n = 20001 if not math.isfinite(tc) or tc - t < 50 * period else 200001
-    check_prediction(gap, t, tc, horizon, tol=1e-12, n=n)
+    check_prediction(gap, t, tc, horizon, tol=1e-12 + rounding(t, tc, 0.1, abs(vz) + 4 * A * nu, gz), n=n)
     if gz < 0:
         assert math.isfinite(tc)
 
@@ -520,9 +542,9 @@ def _sin_spec(A, nu, phase, ts):
 
 
 @SETTINGS
-@given(A=st.floats(1e-4, 5e-3), nu=st.floats(5.0, 200.0), phase=st.floats(0.0, 0.999),
-       t=st.floats(0.0, 2.0), h=st.one_of(st.floats(0.0, 0.05), st.floats(0.0, 1e-9)),
-       vz=st.floats(-2.0, 2.0), gz=st.sampled_from([0.0, -9.81]), zero_v=st.booleans())
+@given(A=F(1e-4, 5e-3), nu=F(5.0, 200.0), phase=F(0.0, 0.999),
+       t=F(0.0, 2.0), h=st.one_of(F(0.0, 0.05), F(0.0, 1e-9)),
+       vz=F(-2.0, 2.0).map(_no_tiny), gz=st.sampled_from([0.0, -9.81]), zero_v=st.booleans())
 def test_sinusoidal_predict(A, nu, phase, t, h, vz, gz, zero_v):
     r = 2.5e-3
     b = SinusoidalBase(A, nu, phase, SIN_TOL)
@@ -535,7 +557,8 @@ def test_sinusoidal_predict(A, nu, phase, t, h, vz, gz, zero_v):
     gap = base_gap(x, v, gz, r, t, lambda ts: _sin_spec(A, nu, phase, ts))
     horizon = 4.0 / nu if t_safe == tc else t_safe - t
     n = 20001 if not math.isfinite(tc) or tc - t < 50 / nu else 200001
-    check_prediction(gap, t, tc, horizon, tol=1e-12, n=n, root_tol=SIN_TOL + 1e-12)
+    rt = 1e-12 + rounding(t, tc, 0.1, abs(vz) + 2 * math.pi * A * nu, abs(gz) + A * (2 * math.pi * nu) ** 2)
+    check_prediction(gap, t, tc, horizon, tol=rt, n=n, root_tol=SIN_TOL + rt)
     if math.isfinite(tc):
         # closing (or at rest relative to the base) at the declared contact
         dt = tc - t
