@@ -204,7 +204,7 @@ class Simulation:
     def _choose_shell(cls, scene: Scene, neighbour_list) -> float:
         """Neighbour lists pay off in dense scenes (few, contiguous candidates
         per prediction), cell crossings in dilute ones (a vibrated bed): "auto"
-        takes lists for a box filled to a packing fraction >= 0.2 that is wide
+        takes lists for a box filled to a packing fraction >= 0.35 that is wide
         enough for 3 cells of diameter + shell per periodic axis."""
         d = scene.max_diameter
         shell = cls.SHELL * d
@@ -221,7 +221,7 @@ class Simulation:
             return shell
         if neighbour_list != "auto":
             raise ValidationError("neighbour_list", neighbour_list, '"auto", True or False')
-        if fits and scene.particle_volume / c.volume >= 0.2:
+        if fits and scene.particle_volume / c.volume >= 0.35:
             return shell
         return 0.0
 

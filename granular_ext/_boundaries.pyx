@@ -27,6 +27,17 @@ KINDS = ("pair", "wall", "base", "wall_stabiliser", "base_stabiliser")
 _KIND_OF_NAME = {name: k for k, name in enumerate(KINDS)}
 
 
+def _reconstruct(cls, base, args, state):
+    """Unpickle / copy a compiled object, or a Python subclass of one: build
+    ``cls`` without its own __init__, initialise the compiled base from
+    ``args`` and restore the subclass's instance dict."""
+    obj = cls.__new__(cls)
+    base.__init__(obj, *args)
+    if state:
+        obj.__dict__.update(state)
+    return obj
+
+
 def _kind_value(kind):
     if isinstance(kind, str):
         if kind not in ("wall", "base"):
@@ -216,7 +227,7 @@ cdef class CylinderWall(Boundary):
         return cls(d["radius"])
 
     def __reduce__(self):
-        return (CylinderWall, (self.radius,))
+        return (_reconstruct, (type(self), CylinderWall, (self.radius,), getattr(self, '__dict__', None)))
 
     def __repr__(self):
         return f"CylinderWall(radius={self.radius!r})"
@@ -294,7 +305,7 @@ cdef class PlaneWall(Boundary):
         return cls(d["point"], d["normal"], d.get("kind", "wall"))
 
     def __reduce__(self):
-        return (PlaneWall, (self.point, self.normal, KINDS[self.kind]))
+        return (_reconstruct, (type(self), PlaneWall, (self.point, self.normal, KINDS[self.kind]), getattr(self, '__dict__', None)))
 
     def __repr__(self):
         return f"PlaneWall(point={list(self.point)!r}, normal={list(self.normal)!r}, kind={KINDS[self.kind]!r})"
@@ -412,7 +423,7 @@ cdef class SawtoothBase(Boundary):
         return cls(d["amplitude"], d["frequency"], d.get("phase", 0.0))
 
     def __reduce__(self):
-        return (SawtoothBase, (self.amplitude, self.frequency, self.phase))
+        return (_reconstruct, (type(self), SawtoothBase, (self.amplitude, self.frequency, self.phase), getattr(self, '__dict__', None)))
 
     def __repr__(self):
         return (f"SawtoothBase(amplitude={self.amplitude!r}, frequency={self.frequency!r}, "
@@ -527,8 +538,9 @@ cdef class SinusoidalBase(Boundary):
                    d.get("tolerance", 1e-10), d.get("max_iterations", 64))
 
     def __reduce__(self):
-        return (SinusoidalBase, (self.amplitude, self.frequency, self.phase,
-                                 self.tolerance, self.max_iterations))
+        return (_reconstruct, (type(self), SinusoidalBase,
+                               (self.amplitude, self.frequency, self.phase, self.tolerance,
+                                self.max_iterations), getattr(self, '__dict__', None)))
 
     def __repr__(self):
         return (f"SinusoidalBase(amplitude={self.amplitude!r}, frequency={self.frequency!r}, "

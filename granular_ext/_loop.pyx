@@ -165,7 +165,7 @@ cdef class Engine:
         self._ncoll = np.zeros(self.N, dtype=np.int64)
         self._perm = np.arange(self.N, dtype=np.int32)
         self.perm = <int*>cnp.PyArray_DATA(self._perm)
-        self.reorder_every = 10 * self.N + 1000
+        self.reorder_every = 50 * self.N + 10000
         self.next_reorder = self.reorder_every
         self.ncoll = <int64_t*>cnp.PyArray_DATA(self._ncoll)
         for k in range(3):
@@ -284,7 +284,7 @@ cdef class Engine:
         cdef int item = self.hi[pos]
         cdef int parent
         while pos > 0:
-            parent = (pos - 1) >> 1
+            parent = (pos - 1) >> 2
             if self.hk[parent] <= key:
                 break
             self.hk[pos] = self.hk[parent]
@@ -299,14 +299,22 @@ cdef class Engine:
         cdef double key = self.hk[pos]
         cdef int item = self.hi[pos]
         cdef int n = self.N
-        cdef int child
+        cdef int child, c, last
+        cdef double kc
         while True:
-            child = 2 * pos + 1
+            # 4-ary heap: half the depth of a binary one, children contiguous
+            child = 4 * pos + 1
             if child >= n:
                 break
-            if child + 1 < n and self.hk[child + 1] < self.hk[child]:
-                child += 1
-            if self.hk[child] >= key:
+            last = child + 4
+            if last > n:
+                last = n
+            kc = self.hk[child]
+            for c in range(child + 1, last):
+                if self.hk[c] < kc:
+                    kc = self.hk[c]
+                    child = c
+            if kc >= key:
                 break
             self.hk[pos] = self.hk[child]
             self.hi[pos] = self.hi[child]
@@ -499,77 +507,36 @@ cdef class Engine:
     cdef void _scan_cells(self, int i, int* ix, double* sx, int nx, int* iy, double* sy,
                           int ny, int* iz, double* sz, int nz, double* best,
                           int* partner, double* best2, int* partner2) noexcept:
-        # hot loop: everything in locals so the compiler keeps it in registers
-        cdef Particle* P = self.P
+        """Earliest two pair collisions of i with the particles of the given
+        cells: gather the candidates (with their image codes), then evaluate
+        them in blocks (see _candidates)."""
         cdef int* head = self.head
         cdef int* cnext = self.cnext
-        cdef Particle* a = &P[i]
-        cdef Particle* b
-        cdef double T = a.t, dt, tb = best[0], c, bb, aa, disc, sig
-        cdef double ax = a.p[0], ay = a.p[1], az = a.p[2]
-        cdef double avx = a.v[0], avy = a.v[1], avz = a.v[2], ar = a.r
-        cdef double gx = self.g[0], gy = self.g[1], gz = self.g[2]
-        cdef double dx, dy, dz, dvx, dvy, dvz, ox, oy, oz
-        cdef bint has_g = self.has_g
-        cdef int u, w, z, j, pbest = partner[0], p2 = partner2[0]
-        cdef double tb2 = best2[0]
+        cdef int J[64]
+        cdef int E[64]
+        cdef int u, w, z, j, code, m = 0
         cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1], base_z, base_y
+        cdef int cz, cy
         for z in range(nz):
             base_z = n01 * iz[z]
+            cz = 9 * ((1 if sz[z] > 0 else (-1 if sz[z] < 0 else 0)) + 1)
             for w in range(ny):
                 base_y = base_z + n0 * iy[w]
+                cy = cz + 3 * ((1 if sy[w] > 0 else (-1 if sy[w] < 0 else 0)) + 1)
                 for u in range(nx):
-                    ox = ax - sx[u]
-                    oy = ay - sy[w]
-                    oz = az - sz[z]
+                    code = cy + (1 if sx[u] > 0 else (-1 if sx[u] < 0 else 0)) + 1
                     j = head[base_y + ix[u]]
                     while j >= 0:
-                        b = &P[j]
-                        dt = T - b.t
-                        if has_g:
-                            dx = ox - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
-                            dy = oy - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
-                            dz = oz - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
-                            dvx = avx - (b.v[0] + gx * dt)
-                            dvy = avy - (b.v[1] + gy * dt)
-                            dvz = avz - (b.v[2] + gz * dt)
-                        else:
-                            dx = ox - (b.p[0] + b.v[0] * dt)
-                            dy = oy - (b.p[1] + b.v[1] * dt)
-                            dz = oz - (b.p[2] + b.v[2] * dt)
-                            dvx = avx - b.v[0]
-                            dvy = avy - b.v[1]
-                            dvz = avz - b.v[2]
-                        bb = dx * dvx + dy * dvy + dz * dvz
-                        if bb < 0.0 and j != i:
-                            sig = ar + b.r
-                            c = dx * dx + dy * dy + dz * dz - sig * sig
-                            if c <= 0.0:
-                                # touching or overlapping by rounding, approaching
-                                dt = T
-                            elif c >= -2.0 * bb * (tb2 - T):
-                                dt = INFINITY      # certainly not among the two earliest
-                            else:
-                                aa = dvx * dvx + dvy * dvy + dvz * dvz
-                                disc = bb * bb - aa * c
-                                if disc > 0.0:
-                                    dt = T + c / (-bb + sqrt(disc))
-                                else:
-                                    dt = INFINITY
-                            if dt < tb2:
-                                if dt < tb:
-                                    tb2 = tb
-                                    p2 = pbest
-                                    tb = dt
-                                    pbest = j
-                                else:
-                                    tb2 = dt
-                                    p2 = j
+                        if j != i:
+                            J[m] = j
+                            E[m] = code
+                            m += 1
+                            if m == 64:
+                                self._candidates(i, J, E, m, best, partner, best2, partner2)
+                                m = 0
                         j = cnext[j]
-        best[0] = tb
-        partner[0] = pbest
-        best2[0] = tb2
-        partner2[0] = p2
+        if m:
+            self._candidates(i, J, E, m, best, partner, best2, partner2)
 
     cdef int _predict_boundaries(self, int i) except -1:
         cdef Particle* q = &self.P[i]
@@ -714,28 +681,11 @@ cdef class Engine:
 
     cdef void _scan_list(self, int i, double* best, int* partner, double* best2,
                          int* partner2) noexcept:
-        """Earliest two pair collisions of i with its listed neighbours.
-
-        Two passes: a branch-free pass computes the gap and approach terms of
-        every neighbour (independent loads the CPU can overlap), the second
-        solves the root only for approaching pairs that can beat the second
-        earliest time found so far."""
-        cdef Particle* P = self.P
-        cdef Particle* a = &P[i]
-        cdef Particle* b
+        """Earliest two pair collisions of i with its listed neighbours."""
         cdef int* row = &self.nl[i * self.K]
-        cdef int n = self.nn[i], k, e, j, pbest = partner[0], p2 = partner2[0]
-        cdef double T = a.t, tb = best[0], tb2 = best2[0], tc, dt, sig, disc
-        cdef double dx, dy, dz, dvx, dvy, dvz, hz
-        cdef double ax = a.p[0], ay = a.p[1], az = a.p[2]
-        cdef double avx = a.v[0], avy = a.v[1], avz = a.v[2], ar = a.r
-        cdef double gx = self.g[0], gy = self.g[1], gz = self.g[2]
-        cdef bint has_g = self.has_g
-        cdef double B[64]
-        cdef double C[64]
-        cdef double A[64]
+        cdef int n = self.nn[i], k, e, j, m, start = 0
         cdef int J[64]
-        cdef int m, start = 0
+        cdef int E[64]
         while start < n:
             m = n - start
             if m > 64:
@@ -743,50 +693,76 @@ cdef class Engine:
             for k in range(m):
                 e = row[start + k]
                 j = e // 27
-                e = e - 27 * j
                 J[k] = j
-                b = &P[j]
-                dt = T - b.t
-                if has_g:
-                    dx = ax - self.shv[e][0] - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
-                    dy = ay - self.shv[e][1] - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
-                    dz = az - self.shv[e][2] - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
-                    dvx = avx - (b.v[0] + gx * dt)
-                    dvy = avy - (b.v[1] + gy * dt)
-                    dvz = avz - (b.v[2] + gz * dt)
-                else:
-                    dx = ax - self.shv[e][0] - (b.p[0] + b.v[0] * dt)
-                    dy = ay - self.shv[e][1] - (b.p[1] + b.v[1] * dt)
-                    dz = az - self.shv[e][2] - (b.p[2] + b.v[2] * dt)
-                    dvx = avx - b.v[0]
-                    dvy = avy - b.v[1]
-                    dvz = avz - b.v[2]
-                sig = ar + b.r
-                B[k] = dx * dvx + dy * dvy + dz * dvz
-                C[k] = dx * dx + dy * dy + dz * dz - sig * sig
-                A[k] = dvx * dvx + dvy * dvy + dvz * dvz
-            for k in range(m):
-                if B[k] >= 0.0:
-                    continue
-                if C[k] <= 0.0:
-                    tc = T                 # touching or overlapping by rounding, approaching
-                else:
-                    if C[k] >= -2.0 * B[k] * (tb2 - T):
-                        continue           # certainly not among the two earliest
-                    disc = B[k] * B[k] - A[k] * C[k]
-                    if disc <= 0.0:
-                        continue
-                    tc = T + C[k] / (-B[k] + sqrt(disc))
-                if tc < tb2:
-                    if tc < tb:
-                        tb2 = tb
-                        p2 = pbest
-                        tb = tc
-                        pbest = J[k]
-                    else:
-                        tb2 = tc
-                        p2 = J[k]
+                E[k] = e - 27 * j
+            self._candidates(i, J, E, m, best, partner, best2, partner2)
             start += m
+
+    cdef void _candidates(self, int i, int* J, int* E, int m, double* best, int* partner,
+                          double* best2, int* partner2) noexcept:
+        """Fold candidates J[k] (periodic image code E[k]) into the two earliest
+        pair collisions of i.
+
+        Two passes: a branch-free pass computes the gap and approach terms of
+        every candidate (independent loads the CPU can overlap), the second
+        solves the root only for approaching pairs that can beat the second
+        earliest time found so far (tau >= c / (-2 b) since sqrt(b^2 - a c) <= -b)."""
+        cdef Particle* P = self.P
+        cdef Particle* a = &P[i]
+        cdef Particle* b
+        cdef int k, e, pbest = partner[0], p2 = partner2[0]
+        cdef double T = a.t, tb = best[0], tb2 = best2[0], tc, dt, sig, disc
+        cdef double dx, dy, dz, dvx, dvy, dvz
+        cdef double ax = a.p[0], ay = a.p[1], az = a.p[2]
+        cdef double avx = a.v[0], avy = a.v[1], avz = a.v[2], ar = a.r
+        cdef double gx = self.g[0], gy = self.g[1], gz = self.g[2]
+        cdef bint has_g = self.has_g
+        cdef double B[64]
+        cdef double C[64]
+        cdef double A[64]
+        for k in range(m):
+            b = &P[J[k]]
+            e = E[k]
+            dt = T - b.t
+            if has_g:
+                dx = ax - self.shv[e][0] - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
+                dy = ay - self.shv[e][1] - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
+                dz = az - self.shv[e][2] - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
+                dvx = avx - (b.v[0] + gx * dt)
+                dvy = avy - (b.v[1] + gy * dt)
+                dvz = avz - (b.v[2] + gz * dt)
+            else:
+                dx = ax - self.shv[e][0] - (b.p[0] + b.v[0] * dt)
+                dy = ay - self.shv[e][1] - (b.p[1] + b.v[1] * dt)
+                dz = az - self.shv[e][2] - (b.p[2] + b.v[2] * dt)
+                dvx = avx - b.v[0]
+                dvy = avy - b.v[1]
+                dvz = avz - b.v[2]
+            sig = ar + b.r
+            B[k] = dx * dvx + dy * dvy + dz * dvz
+            C[k] = dx * dx + dy * dy + dz * dz - sig * sig
+            A[k] = dvx * dvx + dvy * dvy + dvz * dvz
+        for k in range(m):
+            if B[k] >= 0.0:
+                continue
+            if C[k] <= 0.0:
+                tc = T                 # touching or overlapping by rounding, approaching
+            else:
+                if C[k] >= -2.0 * B[k] * (tb2 - T):
+                    continue           # certainly not among the two earliest
+                disc = B[k] * B[k] - A[k] * C[k]
+                if disc <= 0.0:
+                    continue           # a miss (or a graze within rounding)
+                tc = T + C[k] / (-B[k] + sqrt(disc))
+            if tc < tb2:
+                if tc < tb:
+                    tb2 = tb
+                    p2 = pbest
+                    tb = tc
+                    pbest = J[k]
+                else:
+                    tb2 = tc
+                    p2 = J[k]
         best[0] = tb
         partner[0] = pbest
         best2[0] = tb2
@@ -1222,6 +1198,6 @@ cdef class Engine:
         for pos in range(self.N):
             if self.hp[self.hi[pos]] != pos:
                 return False
-            if pos > 0 and self.hk[(pos - 1) >> 1] > self.hk[pos]:
+            if pos > 0 and self.hk[(pos - 1) >> 2] > self.hk[pos]:
                 return False
         return True

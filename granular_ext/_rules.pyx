@@ -24,6 +24,17 @@ cnp.import_array()
 _PY_TPFLAGS_HEAPTYPE = 1 << 9
 
 
+def _reconstruct(cls, base, args, state):
+    """Unpickle / copy a compiled object, or a Python subclass of one: build
+    ``cls`` without its own __init__, initialise the compiled base from
+    ``args`` and restore the subclass's instance dict."""
+    obj = cls.__new__(cls)
+    base.__init__(obj, *args)
+    if state:
+        obj.__dict__.update(state)
+    return obj
+
+
 def overrides_in_python(obj, names):
     """True if a plain-Python class in ``type(obj).__mro__`` (before the first
     compiled class) defines one of ``names``: the object then needs the
@@ -154,7 +165,7 @@ cdef class ConstantRestitution(CollisionRule):
         return cls(d["pair"], d["wall"], d["base"])
 
     def __reduce__(self):
-        return (ConstantRestitution, (self.pair, self.wall, self.base))
+        return (_reconstruct, (type(self), ConstantRestitution, (self.pair, self.wall, self.base), getattr(self, '__dict__', None)))
 
     def __repr__(self):
         return f"ConstantRestitution(pair={self.pair.tolist()}, wall={self.wall.tolist()}, base={self.base.tolist()})"
@@ -256,7 +267,7 @@ cdef class ViscoelasticRestitution(CollisionRule):
 
     def __reduce__(self):
         d = self.to_dict()
-        return (ViscoelasticRestitution, (d["pair"], d["wall"], d["base"]))
+        return (_reconstruct, (type(self), ViscoelasticRestitution, (d["pair"], d["wall"], d["base"]), getattr(self, '__dict__', None)))
 
 
 cdef class TCModel(CollisionRule):
@@ -311,7 +322,7 @@ cdef class TCModel(CollisionRule):
         return cls(getattr(importlib.import_module(mod), name).from_dict(inner), d["contact_time"])
 
     def __reduce__(self):
-        return (TCModel, (self.inner, self.contact_time))
+        return (_reconstruct, (type(self), TCModel, (self.inner, self.contact_time), getattr(self, '__dict__', None)))
 
 
 cdef class ElasticBelow(CollisionRule):
@@ -354,4 +365,4 @@ cdef class ElasticBelow(CollisionRule):
         return cls(getattr(importlib.import_module(mod), name).from_dict(inner), d["speed"])
 
     def __reduce__(self):
-        return (ElasticBelow, (self.inner, self.speed))
+        return (_reconstruct, (type(self), ElasticBelow, (self.inner, self.speed), getattr(self, '__dict__', None)))

@@ -188,11 +188,6 @@ def test_python_boundary_forwarding_to_a_cylinder_wall_matches_compiled():
     assert_same_run(ref, py)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "engine bug: Simulation copies scene boundaries/rules with copy.copy, and the compiled "
-    "classes' __reduce__ returns the compiled class itself (CylinderWall, ...), so a Python "
-    "subclass of a compiled Boundary/CollisionRule silently loses its subclass: its "
-    "predict/contact/restitution overrides are never called and no PythonPathWarning is emitted"))
 def test_python_subclass_of_compiled_cylinder_wall_takes_the_python_path():
     R_in = 0.05
     with pytest.warns(PythonPathWarning, match="SuperCylinder"):
@@ -200,10 +195,6 @@ def test_python_subclass_of_compiled_cylinder_wall_takes_the_python_path():
     assert any(type(b) is SuperCylinder for b in sim.boundaries)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "engine bug: copy.copy in Simulation turns a Python subclass of ConstantRestitution back "
-    "into ConstantRestitution (its __reduce__ names the compiled class), so the override of "
-    "restitution() is ignored"))
 def test_python_subclass_of_constant_restitution_is_honoured():
     class Elastic(ConstantRestitution):
         def restitution(self, kind, i, j, species_i, species_j, normal_speed, time):
