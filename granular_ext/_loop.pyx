@@ -425,12 +425,17 @@ cdef class Engine:
                         best = tau
                         best_dir = 2 * k
                 continue
-            if inner_hi and (v > 0.0 or a > 0.0):
+            # A sphere on a face, moving out but turned back by gravity within
+            # less than the clock's resolution, does not cross it (it would
+            # flip between the two cells at one instant for ever).
+            if inner_hi and (v > 0.0 or a > 0.0) and not (
+                    x >= lo + self.cl[k] and v > 0.0 and a < 0.0 and q.t - v / a == q.t):
                 tau = first_contact(lo + self.cl[k] - x, -v, -a)
                 if tau < best:
                     best = tau
                     best_dir = 2 * k + 1
-            if inner_lo and (v < 0.0 or a < 0.0):
+            if inner_lo and (v < 0.0 or a < 0.0) and not (
+                    x <= lo and v < 0.0 and a > 0.0 and q.t - v / a == q.t):
                 tau = first_contact(x - lo, v, a)
                 if tau < best:
                     best = tau

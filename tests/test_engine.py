@@ -355,12 +355,6 @@ def test_collapse_error_names_remedies():
         sim.run(events=10 ** 7)
 
 
-@pytest.mark.xfail(strict=True, raises=CollapseError, reason=(
-    "engine bug: a sphere exactly on a cell face whose upward speed is so small that the "
-    "return time -b/a of first_contact() rounds to no time at all (here a subnormal v_z at "
-    "t = 0; at t > 0 any v_z < ~g ulp(t)) crosses the face down and up again at the same "
-    "instant forever (_predict_crossing: touching + separating under gravity -> -b/a == 0, "
-    "and the state does not change), until the zero-time detector raises a false CollapseError"))
 def test_subnormal_speed_on_a_cell_face_does_not_livelock():
     # z = 5.0 is a face of the unit cells of this box
     sc = Scene(species=(Species("a", 1.0, 1, mass=1.0),), restitution=Restitution.uniform(1),
