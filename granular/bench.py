@@ -13,7 +13,9 @@ and the event mix.  Scenes:
   one species) against the same scene with them (issue "model no more").
 
 Speeds are measured in one process, one core, back to back: compare them as
-ratios within a run, not across machines.
+ratios within a run, not across machines.  ``seconds`` is wall time;
+``cpu_seconds`` is the CPU time of the simulating thread, the fairer figure on
+a shared machine.
 """
 
 from __future__ import annotations
@@ -63,14 +65,17 @@ def bench_scene(name: str, scene: Scene, *, warm_collisions: float, collisions: 
         sim.run(collisions_per_particle=warm_collisions)
     c0 = dict(sim.counters)
     w = 0.0
+    cpu0 = time.thread_time()
     while True:
         st = sim.run(collisions_per_particle=collisions)
         w += st.wall_seconds
         if w >= min_seconds:
             break
+    cpu = time.thread_time() - cpu0
     c1 = sim.counters
     d = {k: c1[k] - c0[k] for k in ("events", "pair", "wall", "base", "cell", "stale", "recheck",
-                                     "wall_stabiliser", "base_stabiliser", "collisions")}
+                                     "neighbour_list", "wall_stabiliser", "base_stabiliser",
+                                     "collisions")}
     if packing_fraction is None:
         packing_fraction = float(scene.particle_volume / scene.container.volume) \
             if isinstance(scene.container, Box) else float("nan")
@@ -83,6 +88,10 @@ def bench_scene(name: str, scene: Scene, *, warm_collisions: float, collisions: 
         "seconds": round(w, 4),
         "events_per_s": round(d["events"] / w, 1),
         "collisions_per_s": round(d["collisions"] / w, 1),
+        # CPU time of the simulating thread: robust when the machine is shared
+        "cpu_seconds": round(cpu, 4),
+        "collisions_per_cpu_s": round(d["collisions"] / cpu, 1) if cpu > 0 else None,
+        "neighbour_list": d.get("neighbour_list", 0),
         "pair": d["pair"], "wall": d["wall"], "base": d["base"], "cell": d["cell"],
         "stale": d["stale"], "recheck": d["recheck"],
         "wall_stabiliser": d["wall_stabiliser"], "base_stabiliser": d["base_stabiliser"],

@@ -87,9 +87,13 @@ class Job:
 
     @property
     def key(self):
-        """Cache key: sha256 of scene digest, protocol, grid and CACHE_VERSION."""
+        """Cache key: sha256 of scene digest, protocol, grid, CACHE_VERSION and the
+        engine's version (a changed event loop gives other trajectories)."""
+        from .simulation import ENGINE_VERSION
+
         payload = {"scene": self.scene.digest(), "protocol": self.protocol.to_dict(),
-                   "grid": _grid_dict(self.r_bins, self.z_bins, self.z_max), "cache_version": CACHE_VERSION}
+                   "grid": _grid_dict(self.r_bins, self.z_bins, self.z_max), "cache_version": CACHE_VERSION,
+                   "engine": ENGINE_VERSION}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
     def cache_path(self, cache_dir):
