@@ -277,6 +277,7 @@ cdef class Engine:
                 self._build_list(i, True)
         for i in range(self.N):
             self._predict_full(i)
+        self.reorder()
 
     # ------------------------------------------------------------------ heap
     cdef inline void _sift_up(self, int pos) noexcept:
@@ -1128,8 +1129,13 @@ cdef class Engine:
         """Renumber the particles internally in cell order, for memory
         locality of the pair scans (the user's indices are unchanged)."""
         cdef int i, N = self.N
-        cc = self._cc.reshape(N, 3).astype(np.int64)
-        key = cc[:, 0] + self.nc[0] * (cc[:, 1] + self.nc[1] * cc[:, 2])
+        # Morton (Z-order) key of the cell: particles near in space end up near
+        # in memory along all three axes, not just along x
+        cc = self._cc.reshape(N, 3).astype(np.uint64)
+        key = np.zeros(N, dtype=np.uint64)
+        for bit in range(21):
+            for k in range(3):
+                key |= ((cc[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
         order = np.argsort(key, kind="stable").astype(np.int32)
         ident = np.arange(N, dtype=np.int32)
         if np.array_equal(order, ident):
