@@ -577,24 +577,32 @@ cdef class Engine:
         cdef int nx, ny, nz, partner = -1, partner2 = -1
         cdef double best = INFINITY, best2 = INFINITY
         self._advance(i, self.t_now)
+        self._predict_boundaries(i)
+        # Pair candidates later than an event that triggers a full
+        # re-prediction anyway cannot matter: start the search there (it skips
+        # most roots).  That is the boundary contact, and in neighbour-list
+        # mode also the list's expiry; a cell crossing is not (it rescans only
+        # the new layer and relies on the stored candidates).
+        best = self.bt[i]
         if self.use_nl:
+            self._predict_escape(i)
+            if self.ct[i] < best:
+                best = self.ct[i]
+            best2 = best
             self._scan_list(i, &best, &partner, &best2, &partner2)
         else:
+            self._predict_crossing(i)
+            best2 = best
             nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
             ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
             nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
             self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner, &best2, &partner2)
-        self.pt[i] = best
+        self.pt[i] = best if partner >= 0 else INFINITY
         self.pj[i] = partner
         self.pc[i] = self.ncoll[partner] if partner >= 0 else 0
-        self.pt2[i] = best2
+        self.pt2[i] = best2 if partner2 >= 0 else INFINITY
         self.pj2[i] = partner2
         self.pc2[i] = self.ncoll[partner2] if partner2 >= 0 else 0
-        self._predict_boundaries(i)
-        if self.use_nl:
-            self._predict_escape(i)
-        else:
-            self._predict_crossing(i)
         self._schedule(i)
         return 0
 
