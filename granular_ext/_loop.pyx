@@ -756,9 +756,16 @@ cdef class Engine:
             B[k] = dx * dvx + dy * dvy + dz * dvz
             C[k] = dx * dx + dy * dy + dz * dz - sig * sig
             A[k] = dvx * dvx + dvy * dvy + dvz * dvz
+        # branch-free compaction of the candidates that may beat the current
+        # second earliest time: approaching, and touching or close enough
+        cdef int Sv[64]
+        cdef int cnt = 0, q
+        cdef double H = tb2 - T
         for k in range(m):
-            if B[k] >= 0.0:
-                continue
+            Sv[cnt] = k
+            cnt += (B[k] < 0.0) & ((C[k] <= 0.0) | (C[k] < -2.0 * B[k] * H))
+        for q in range(cnt):
+            k = Sv[q]
             if C[k] <= 0.0:
                 tc = T                 # touching or overlapping by rounding, approaching
             else:
