@@ -272,6 +272,7 @@ def plot_accuracy(out, rows, xkey, fname, xlabel):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, axes = plt.subplots(1, 4, figsize=(18, 4.6))
     for ax, o in zip(axes, OBS):
@@ -289,6 +290,8 @@ def plot_accuracy(out, rows, xkey, fname, xlabel):
             ax.annotate(r["value"], (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.tick_params(axis="x", labelrotation=30)
         ax.set_xlabel(xlabel)
         ax.set_title(OBS_LABEL[o], fontsize=10)
         ax.grid(True, which="both", alpha=0.25)
@@ -353,6 +356,13 @@ def plot_models(out, refs):
     plt.close(fig)
 
 
+def _num(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="docs/_static/accuracy")
@@ -366,7 +376,18 @@ def main(argv=None):
     p.add_argument("--min-count", type=float, default=1.0,
                    help="populated layer: >= this many particles of the species per sample")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--replot", action="store_true",
+                   help="only redraw accuracy_wall.png / accuracy_events.png from --out/accuracy.csv")
     args = p.parse_args(argv)
+    if args.replot:
+        with open(os.path.join(args.out, "accuracy.csv")) as fh:
+            rows = [{k: (_num(v) if k not in ("family", "value", "reference", "status", "error") else v)
+                     for k, v in r.items()} for r in csv.DictReader(fh)]
+        plot_accuracy(args.out, rows, "wall_s_per_sim_s", "accuracy_wall.png",
+                      "cost: wall-clock seconds per simulated second")
+        plot_accuracy(args.out, rows, "events_per_sim_s", "accuracy_events.png",
+                      "cost: events per simulated second")
+        return 0
     if args.quick:
         args.equilibrate, args.ref_sample, args.sample, args.every, args.seeds = 0.3, 0.6, 0.3, 0.03, 1
     os.makedirs(args.out, exist_ok=True)

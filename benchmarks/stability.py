@@ -258,11 +258,12 @@ def _md(rows):
     rr = [r for r in rows if r["test"] == "grazing_audit"]
     if rr:
         lines += ["### Sinusoidal root finder: grazing flights against brute force", "",
-                  "| flights | tolerance (m) | crossing flights | missed | rechecks | iterations mean / p99 / max "
-                  "| worst gap at contact (m) | mirror mismatches |", "|" + "---|" * 8]
+                  "| flights | tolerance (m) | crossing flights | missed (> 1e-15 m below) | ulp-late contacts "
+                  "(deepest dip, m) | rechecks | iterations mean / p99 / max "
+                  "| worst gap at contact (m) | mirror mismatches |", "|" + "---|" * 9]
         for r in rr:
             lines.append(f"| {r['flights']} x {r['method']} | {r['param']:g} | {r['crossing_flights']} | "
-                         f"{r['missed']} | {r['rechecks']} | {r['iterations_mean']:.1f} / {r['iterations_p99']:.0f} "
+                         f"{r['missed']} | {r['rounding_level']} ({r['max_penetration']:.2g}) | {r['rechecks']} | {r['iterations_mean']:.1f} / {r['iterations_p99']:.0f} "
                          f"/ {r['iterations_max']} | {r['worst_gap_at_contact']:.3g} | {r['mirror_mismatch']} |")
         lines.append("")
     rr = [r for r in rows if r["test"] == "grazing_engine"]

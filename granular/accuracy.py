@@ -636,13 +636,17 @@ def first_crossing(t0: float, z0: float, vz0: float, radius: float, amplitude: f
 
 
 def grazing_audit(tolerance: float, n: int = 300, amplitude: float = 1.74e-3, frequency: float = 50.0,
-                  g: float = 9.81, offsets=(-1e-9, 1e-6), seed: int = 0, radius: float = 2.5e-3) -> dict:
+                  g: float = 9.81, offsets=(-1e-9, 1e-6), seed: int = 0, radius: float = 2.5e-3,
+                  rounding: float = 1e-15) -> dict:
     """Predict the base contact of ``n`` grazing flights with the compiled
     ``SinusoidalBase`` (and its iteration-counting mirror) and compare with a
     brute-force search for the first crossing.
 
-    Counts: ``missed`` (a crossing of the base earlier than the predicted
-    contact, i.e. a missed collision), ``mirror_mismatch`` (mirror and engine
+    Counts: ``missed`` (the sphere gets more than ``rounding`` metres below
+    the base before the predicted contact, i.e. a missed collision),
+    ``rounding_level`` (it dips below by less: a contact predicted an ulp late,
+    at the level of double rounding of z ~ 5e-3 m), ``max_penetration`` the
+    deepest such dip, ``mirror_mismatch`` (mirror and engine
     disagree), ``rechecks`` (predictions that stopped after max_iterations
     and would schedule a recheck), the iteration statistics, and the worst
     gap at the predicted contact (<= tolerance by construction)."""
@@ -652,8 +656,8 @@ def grazing_audit(tolerance: float, n: int = 300, amplitude: float = 1.74e-3, fr
     base.attach(np.array([0.0, 0.0, -g]))
     traj, tcs = grazing_trajectories(n, amplitude, frequency, g, offsets, radius, seed)
     w = 2 * math.pi * frequency
-    missed = mismatch = rechecks = crossing = 0
-    iters, worst_gap = [], -math.inf
+    missed = mismatch = rechecks = crossing = rounding_level = 0
+    iters, worst_gap, deepest = [], -math.inf, 0.0
     for (t0, z0, vz0, off), tc in zip(traj, tcs):
         got = base.predict(t0, np.array([0.0, 0.0, z0]), np.array([0.0, 0.0, vz0]), radius)
         re = isinstance(got, tuple)
@@ -667,13 +671,23 @@ def grazing_audit(tolerance: float, n: int = 300, amplitude: float = 1.74e-3, fr
         tx = first_crossing(t0, z0, vz0, radius, amplitude, frequency, g, t_end)
         crossing += int(math.isfinite(first_crossing(t0, z0, vz0, radius, amplitude, frequency, g, tc + 0.05)))
         if math.isfinite(tx) and tx < tp and not re:
-            missed += 1
+            # how deep below the base does the sphere get before the predicted contact?
+            hi = tp if math.isfinite(tp) else t_end
+            tt = np.concatenate([np.linspace(tx, hi, 2001), [hi]])
+            gg = z0 - radius + vz0 * (tt - t0) - 0.5 * g * (tt - t0) ** 2 - amplitude * np.sin(w * tt)
+            depth = float(max(0.0, -gg.min()))
+            deepest = max(deepest, depth)
+            if depth > rounding:
+                missed += 1
+            else:
+                rounding_level += 1
         if math.isfinite(tp) and not re:
             dt = tp - t0
             gp = z0 - radius + vz0 * dt - 0.5 * g * dt * dt - amplitude * math.sin(w * tp)
             worst_gap = max(worst_gap, gp)
     iters = np.array(iters)
     return {"tolerance": tolerance, "flights": n, "crossing_flights": crossing, "missed": missed,
+            "rounding_level": rounding_level, "max_penetration": deepest,
             "mirror_mismatch": mismatch, "rechecks": rechecks, "iterations_mean": float(iters.mean()),
             "iterations_p99": float(np.percentile(iters, 99)), "iterations_max": int(iters.max()),
             "worst_gap_at_contact": worst_gap}
