@@ -1,24 +1,23 @@
 # cython: language_level=3
-"""The event loop: exact free flight, one event per particle, cells, a heap.
+"""The event loop: exact free flight, one event per particle, cells or lists, a heap.
 
-Design (see docs/theory and docs/architecture.md):
+Design (see docs/theory.rst):
 
 * Every particle carries its own clock (delayed states): its position and
   velocity are stored at its local time t_i and advanced only when an event
   touches it, along the exact parabola x + v dt + g dt^2 / 2.  An event costs
   O(1) particle updates, never O(N).
-* Each particle keeps three candidate events: its earliest pair collision
+* Each particle keeps its candidate events: its two earliest pair collisions
   (partner j and j's collision count at prediction, for invalidation), its
-  earliest boundary contact, and its next cell crossing.  The calendar is an
-  indexed binary heap over particles keyed by the earliest of the three:
-  O(log N) per update.
+  earliest boundary contact, and its next cell crossing (or neighbour-list
+  expiry).  The calendar is an indexed 4-ary heap over particles keyed by the
+  earliest: O(log N) per update.
 * Relative motion of two spheres under uniform gravity is linear, so pair
   prediction is the stable quadratic root of |dr + dv tau| = sigma; touching
   and overlapping (by rounding) approaching pairs collide at once.
-* Space is divided in cells no smaller than the largest diameter; a pair can
-  only collide if the two are in adjacent cells, so prediction scans 27
-  cells after a collision and only the 9 newly adjacent ones after a cell
-  crossing (the other candidates are still valid).
+* Dilute scenes divide space in cells no smaller than the largest diameter: a
+  prediction scans 27 cells after a collision and only the 9 newly adjacent
+  ones after a crossing.  Dense scenes use Verlet lists with a shell instead.
 * Collisions apply Eq. (1) for pairs and Eq. (3)/(4) for boundaries with the
   restitution of the CollisionRule; the paper's two stabilisers act after
   wall and base impacts; every impact is booked in the energy ledger.
