@@ -742,7 +742,7 @@ def _parabola_vertex(y0, y1, y2):
 def roll_centre(psi, grid):
     """Roll centre: extremum of ``psi`` (r_bins, z_bins) on (r_{k+1}, z_j).
 
-    The grid point of largest |psi| is refined by a quadratic least-squares
+    The grid point of largest ``|psi|`` is refined by a quadratic least-squares
     fit over its 3x3 neighbourhood (1-D parabolas at the grid edge or when
     the 2-D stationary point falls outside the neighbourhood).
     """

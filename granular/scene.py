@@ -574,7 +574,8 @@ class SawtoothDrive(_Serial):
 @_report_as(None)
 @attrs.frozen
 class SinusoidalDrive(_Serial):
-    """Sinusoidal base z_b = A sin(2 pi (nu t + phase)); ``tolerance`` for root finding (s)."""
+    """Sinusoidal base z_b = A sin(2 pi (nu t + phase)); ``tolerance`` (m) is the
+    gap below which a closing sphere is declared in contact (root finding)."""
 
     amplitude: float = attrs.field(converter=_positive("amplitude"))
     frequency: float = attrs.field(converter=_positive("frequency"))
@@ -599,11 +600,17 @@ class StaticBase(_Serial):
 @_report_as(None)
 @attrs.frozen
 class Stabilisers(_Serial):
-    """Anti-collapse fixes of Sec. II (None/false = off).
+    """The paper's two anti-collapse fixes of Sec. II (None/false = off), m/s.
 
-    ``wall_speed``: a particle whose radial speed after a wall impact is below
-    this gets that speed towards the axis; ``base_rest_speed``: a particle
-    whose velocity relative to the base is below this has v_z inverted.
+    ``wall_speed``: a particle whose speed away from the side wall after a wall
+    impact is below this is given exactly this speed towards the axis (the
+    "small impulse toward the center"); the energy it injects is booked as
+    ``wall_stabiliser`` in the ledger.  ``base_rest_speed``: when a particle
+    meets the base with an approach speed below this (its velocity matches the
+    base's), Eq. (4) is replaced by sending it off the base with the base's
+    own speed relative to it, max(|v_base|, base_rest_speed) — our reading of
+    the paper's "the sign of the z-component ... is inverted"; booked as
+    ``base_stabiliser``.
     """
 
     wall_speed: float | None = attrs.field(default=1e-3, converter=_stabiliser("wall_speed"))

@@ -168,7 +168,7 @@ cdef class CylinderWall(Boundary):
     """Side wall of a vertical cylinder of radius R (axis z), Eq. (3).
 
     Free flight in x-y is linear (gravity must be along z), so the contact time
-    solves |rho + u tau|^2 = (R - r)^2 with the stable quadratic root.
+    solves ``|rho + u tau|^2 = (R - r)^2`` with the stable quadratic root.
     """
 
     def __init__(self, double radius):
@@ -436,7 +436,7 @@ cdef class SinusoidalBase(Boundary):
     The contact time is transcendental.  It is found by conservative
     second-order advancement: over a step delta the gap obeys
     h(t + delta) >= h + w delta - (G/2) delta^2 with w the gap rate and
-    G = A (2 pi nu)^2 + |g_z| a bound on the gap's curvature, so stepping to
+    ``G = A (2 pi nu)^2 + |g_z|`` a bound on the gap's curvature, so stepping to
     the root of that bound never passes a contact.  The contact is declared
     when the gap is below ``tolerance`` (metres) while closing; the sphere is
     then never below the base and at most ``tolerance`` above it.  After
