@@ -27,10 +27,12 @@ def main():
     ap.add_argument("--scheduler", help="dask scheduler address (default: a LocalCluster)")
     ap.add_argument("--workers", type=int, help="LocalCluster workers (default: cores; 0 = in-process)")
     ap.add_argument("--cache", default=None, help="cache directory (default ~/.cache/granular)")
+    ap.add_argument("--small", action="store_true", help="tiny scene and runs (CI smoke test)")
     args = ap.parse_args()
 
-    base = paper_scene()
-    protocol = Protocol(equilibrate=300, sample_every=10, sample=1500)   # short: a demo
+    base = paper_scene(n1=60, n2=30) if args.small else paper_scene()
+    protocol = (Protocol(equilibrate=20, sample_every=10, sample=60) if args.small else
+                Protocol(equilibrate=300, sample_every=10, sample=1500))   # short: a demo
     points = expand_grid({"base.frequency": [40.0, 50.0, 60.0], "initial.seed": [0, 1]})
     jobs = [Job(apply_params(base, p), protocol, label=", ".join(f"{k}={v}" for k, v in p.items()))
             for p in points]

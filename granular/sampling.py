@@ -556,6 +556,8 @@ class Sampler:
         from .checkpoint import Checkpointer
 
         own_bar = None
+        if progress is False:
+            progress = None
         if progress is True:
             progress = own_bar = TqdmProgress()
         wall0 = _time.perf_counter() - self.wall_used
