@@ -201,13 +201,13 @@ class Simulation:
             self.wall_seconds = float(_state.get("wall_seconds", 0.0))
 
     #: neighbour-list shell in units of the largest diameter
-    SHELL = 0.5
+    SHELL = 0.7
 
     @classmethod
     def _choose_shell(cls, scene: Scene, neighbour_list) -> float:
         """Neighbour lists pay off in dense scenes (few, contiguous candidates
         per prediction), cell crossings in dilute ones (a vibrated bed): "auto"
-        takes lists for a box filled to a packing fraction >= 0.35 that is wide
+        takes lists for a box filled to a packing fraction >= 0.25 that is wide
         enough for 3 cells of diameter + shell per periodic axis."""
         d = scene.max_diameter
         shell = cls.SHELL * d
@@ -224,7 +224,7 @@ class Simulation:
             return shell
         if neighbour_list != "auto":
             raise ValidationError("neighbour_list", neighbour_list, '"auto", True or False')
-        if fits and scene.particle_volume / c.volume >= 0.35:
+        if fits and scene.particle_volume / c.volume >= 0.25:
             return shell
         return 0.0
 

@@ -627,7 +627,7 @@ cdef class Engine:
 
     cdef inline void _add_entry(self, int i, int entry) noexcept:
         if self.nn[i] >= self.K:
-            self._set_capacity(2 * self.K)
+            self._set_capacity(self.K + self.K // 2)
         self.nl[i * self.K + self.nn[i]] = entry
         self.nn[i] += 1
 
