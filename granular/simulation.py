@@ -206,14 +206,17 @@ class Simulation:
     @classmethod
     def _choose_shell(cls, scene: Scene, neighbour_list) -> float:
         """Neighbour lists pay off in dense scenes (few, contiguous candidates
-        per prediction), cell crossings in dilute ones (a vibrated bed): "auto"
-        takes lists for a box filled to a packing fraction >= 0.25 that is wide
-        enough for 3 cells of diameter + shell per periodic axis."""
+        per prediction), cell crossings in dilute ones (a vibrated bed) and in
+        big moderately dense ones (lists cost memory).  "auto" takes lists for
+        a box at packing fraction >= 0.35, or >= 0.25 with at most 20 000
+        spheres (measured with ``python -m granular.bench box``), if the box is
+        3 x (diameter + shell) wide along each periodic axis; shell 0.7 d."""
         d = scene.max_diameter
+        c = scene.container
+        eta = scene.particle_volume / c.volume if isinstance(c, Box) else 0.0
         shell = cls.SHELL * d
         if neighbour_list is False or neighbour_list is None:
             return 0.0
-        c = scene.container
         fits = isinstance(c, Box) and all(
             (not c.periodic[k]) or c.lengths[k] >= 3 * (d + shell) for k in range(3))
         if neighbour_list is True:
@@ -224,7 +227,7 @@ class Simulation:
             return shell
         if neighbour_list != "auto":
             raise ValidationError("neighbour_list", neighbour_list, '"auto", True or False')
-        if fits and scene.particle_volume / c.volume >= 0.25:
+        if fits and (eta >= 0.35 or (eta >= 0.25 and scene.n_particles <= 20_000)):
             return shell
         return 0.0
 
