@@ -43,6 +43,31 @@ cdef struct Particle:
     double t        # local clock
     double r        # radius
 
+# a particle's candidate events, one cache line
+cdef struct Ev:
+    double pt        # earliest pair collision time
+    double pt2       # second earliest pair collision time
+    double bt        # earliest boundary contact
+    double ct        # next cell crossing / neighbour-list expiry
+    int64_t pc       # partner's collision count when predicted
+    int64_t pc2
+    int pj           # partner (-1: none)
+    int pj2
+    int bk           # boundary index
+    short bre        # boundary event is only a re-check
+    short cd         # crossing direction (2 axis + up), -2 list expiry
+
+# a heap entry: key and particle side by side
+cdef struct HEnt:
+    double k
+    int i
+    int pad
+
+EV_DTYPE = np.dtype([("pt", "f8"), ("pt2", "f8"), ("bt", "f8"), ("ct", "f8"), ("pc", "i8"),
+                     ("pc2", "i8"), ("pj", "i4"), ("pj2", "i4"), ("bk", "i4"), ("bre", "i2"),
+                     ("cd", "i2")])
+HEAP_DTYPE = np.dtype([("k", "f8"), ("i", "i4"), ("pad", "i4")])
+
 # event types
 cdef enum:
     EV_PAIR = 0
@@ -82,23 +107,10 @@ cdef class Engine:
     cdef int* cnext
     cdef int* cprev
     cdef int* cc          # 3 cell coordinates per particle
-    # candidate events
-    cdef object _pt, _pj, _pc, _bt, _bk, _bre, _ct, _cd, _pt2, _pj2, _pc2
-    cdef double* pt
-    cdef int* pj
-    cdef int64_t* pc
-    cdef double* pt2     # second-earliest pair collision: a cheap fallback when the
-    cdef int* pj2        # earliest one is invalidated by its partner's collision
-    cdef int64_t* pc2
-    cdef double* bt
-    cdef int* bk
-    cdef int* bre
-    cdef double* ct
-    cdef int* cd
-    # heap
-    cdef object _hk, _hi, _hp
-    cdef double* hk
-    cdef int* hi
+    # candidate events and the calendar
+    cdef object _E, _H, _hp
+    cdef Ev* E
+    cdef HEnt* H
     cdef int* hp
     # boundaries and rule
     cdef list bounds
@@ -184,33 +196,17 @@ cdef class Engine:
         self.cnext = <int*>cnp.PyArray_DATA(self._cnext)
         self.cprev = <int*>cnp.PyArray_DATA(self._cprev)
         self.cc = <int*>cnp.PyArray_DATA(self._cc)
-        self._pt = np.full(self.N, INFINITY)
-        self._pj = np.full(self.N, -1, dtype=np.int32)
-        self._pc = np.zeros(self.N, dtype=np.int64)
-        self._bt = np.full(self.N, INFINITY)
-        self._bk = np.full(self.N, -1, dtype=np.int32)
-        self._bre = np.zeros(self.N, dtype=np.int32)
-        self._ct = np.full(self.N, INFINITY)
-        self._cd = np.full(self.N, -1, dtype=np.int32)
-        self._pt2 = np.full(self.N, INFINITY)
-        self._pj2 = np.full(self.N, -1, dtype=np.int32)
-        self._pc2 = np.zeros(self.N, dtype=np.int64)
-        self.pt2 = <double*>cnp.PyArray_DATA(self._pt2)
-        self.pj2 = <int*>cnp.PyArray_DATA(self._pj2)
-        self.pc2 = <int64_t*>cnp.PyArray_DATA(self._pc2)
-        self.pt = <double*>cnp.PyArray_DATA(self._pt)
-        self.pj = <int*>cnp.PyArray_DATA(self._pj)
-        self.pc = <int64_t*>cnp.PyArray_DATA(self._pc)
-        self.bt = <double*>cnp.PyArray_DATA(self._bt)
-        self.bk = <int*>cnp.PyArray_DATA(self._bk)
-        self.bre = <int*>cnp.PyArray_DATA(self._bre)
-        self.ct = <double*>cnp.PyArray_DATA(self._ct)
-        self.cd = <int*>cnp.PyArray_DATA(self._cd)
-        self._hk = np.full(self.N, INFINITY)
-        self._hi = np.arange(self.N, dtype=np.int32)
+        self._E = np.zeros(self.N, dtype=EV_DTYPE)
+        for name in ("pt", "pt2", "bt", "ct"):
+            self._E[name] = INFINITY
+        for name in ("pj", "pj2", "bk", "cd"):
+            self._E[name] = -1
+        self.E = <Ev*>cnp.PyArray_DATA(self._E)
+        self._H = np.zeros(self.N, dtype=HEAP_DTYPE)
+        self._H["k"] = INFINITY
+        self._H["i"] = np.arange(self.N, dtype=np.int32)
+        self.H = <HEnt*>cnp.PyArray_DATA(self._H)
         self._hp = np.arange(self.N, dtype=np.int32)
-        self.hk = <double*>cnp.PyArray_DATA(self._hk)
-        self.hi = <int*>cnp.PyArray_DATA(self._hi)
         self.hp = <int*>cnp.PyArray_DATA(self._hp)
         self.bounds = list(boundaries)
         self.n_bounds = len(self.bounds)
@@ -280,24 +276,24 @@ cdef class Engine:
 
     # ------------------------------------------------------------------ heap
     cdef inline void _sift_up(self, int pos) noexcept:
-        cdef double key = self.hk[pos]
-        cdef int item = self.hi[pos]
+        cdef double key = self.H[pos].k
+        cdef int item = self.H[pos].i
         cdef int parent
         while pos > 0:
             parent = (pos - 1) >> 2
-            if self.hk[parent] <= key:
+            if self.H[parent].k <= key:
                 break
-            self.hk[pos] = self.hk[parent]
-            self.hi[pos] = self.hi[parent]
-            self.hp[self.hi[pos]] = pos
+            self.H[pos].k = self.H[parent].k
+            self.H[pos].i = self.H[parent].i
+            self.hp[self.H[pos].i] = pos
             pos = parent
-        self.hk[pos] = key
-        self.hi[pos] = item
+        self.H[pos].k = key
+        self.H[pos].i = item
         self.hp[item] = pos
 
     cdef inline void _sift_down(self, int pos) noexcept:
-        cdef double key = self.hk[pos]
-        cdef int item = self.hi[pos]
+        cdef double key = self.H[pos].k
+        cdef int item = self.H[pos].i
         cdef int n = self.N
         cdef int child, c, last
         cdef double kc
@@ -309,30 +305,30 @@ cdef class Engine:
             last = child + 4
             if last > n:
                 last = n
-            kc = self.hk[child]
+            kc = self.H[child].k
             for c in range(child + 1, last):
-                if self.hk[c] < kc:
-                    kc = self.hk[c]
+                if self.H[c].k < kc:
+                    kc = self.H[c].k
                     child = c
             if kc >= key:
                 break
-            self.hk[pos] = self.hk[child]
-            self.hi[pos] = self.hi[child]
-            self.hp[self.hi[pos]] = pos
+            self.H[pos].k = self.H[child].k
+            self.H[pos].i = self.H[child].i
+            self.hp[self.H[pos].i] = pos
             pos = child
-        self.hk[pos] = key
-        self.hi[pos] = item
+        self.H[pos].k = key
+        self.H[pos].i = item
         self.hp[item] = pos
 
     cdef inline void _schedule(self, int i) noexcept:
-        cdef double key = self.pt[i]
-        if self.bt[i] < key:
-            key = self.bt[i]
-        if self.ct[i] < key:
-            key = self.ct[i]
+        cdef double key = self.E[i].pt
+        if self.E[i].bt < key:
+            key = self.E[i].bt
+        if self.E[i].ct < key:
+            key = self.E[i].ct
         cdef int pos = self.hp[i]
-        cdef double old = self.hk[pos]
-        self.hk[pos] = key
+        cdef double old = self.H[pos].k
+        self.H[pos].k = key
         if key < old:
             self._sift_up(pos)
         elif key > old:
@@ -440,8 +436,8 @@ cdef class Engine:
                 if tau < best:
                     best = tau
                     best_dir = 2 * k
-        self.ct[i] = q.t + best
-        self.cd[i] = best_dir
+        self.E[i].ct = q.t + best
+        self.E[i].cd = best_dir
 
     # ------------------------------------------------------------ prediction
     cdef inline double _pair_time(self, Particle* a, Particle* b, double sx,
@@ -559,9 +555,9 @@ cdef class Engine:
                 best = tc
                 best_k = k
                 best_re = re
-        self.bt[i] = best
-        self.bk[i] = best_k
-        self.bre[i] = best_re
+        self.E[i].bt = best
+        self.E[i].bk = best_k
+        self.E[i].bre = best_re
         return 0
 
     cdef int _predict_full(self, int i) except -1:
@@ -582,11 +578,11 @@ cdef class Engine:
         # most roots).  That is the boundary contact, and in neighbour-list
         # mode also the list's expiry; a cell crossing is not (it rescans only
         # the new layer and relies on the stored candidates).
-        best = self.bt[i]
+        best = self.E[i].bt
         if self.use_nl:
             self._predict_escape(i)
-            if self.ct[i] < best:
-                best = self.ct[i]
+            if self.E[i].ct < best:
+                best = self.E[i].ct
             best2 = best
             self._scan_list(i, &best, &partner, &best2, &partner2)
         else:
@@ -596,12 +592,12 @@ cdef class Engine:
             ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
             nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
             self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner, &best2, &partner2)
-        self.pt[i] = best if partner >= 0 else INFINITY
-        self.pj[i] = partner
-        self.pc[i] = self.ncoll[partner] if partner >= 0 else 0
-        self.pt2[i] = best2 if partner2 >= 0 else INFINITY
-        self.pj2[i] = partner2
-        self.pc2[i] = self.ncoll[partner2] if partner2 >= 0 else 0
+        self.E[i].pt = best if partner >= 0 else INFINITY
+        self.E[i].pj = partner
+        self.E[i].pc = self.ncoll[partner] if partner >= 0 else 0
+        self.E[i].pt2 = best2 if partner2 >= 0 else INFINITY
+        self.E[i].pj2 = partner2
+        self.E[i].pc2 = self.ncoll[partner2] if partner2 >= 0 else 0
         self._schedule(i)
         return 0
 
@@ -807,8 +803,8 @@ cdef class Engine:
             for k in range(3):
                 bd += (q.p[k] - self.X0[3 * i + k]) * q.v[k]
             tau = first_contact(0.25 * self.shell * self.shell - d0, -2.0 * bd, -v2)
-        self.ct[i] = q.t + tau
-        self.cd[i] = -2
+        self.E[i].ct = q.t + tau
+        self.E[i].cd = -2
 
     # ---------------------------------------------------------------- ledger
     cdef inline void _book(self, int kind, int a, int b, double dE) noexcept:
@@ -930,7 +926,7 @@ cdef class Engine:
         cdef double sz[3]
         cdef int nx, ny, nz, partner, partner2
         cdef double best, best2
-        cdef int dirc = self.cd[i]
+        cdef int dirc = self.E[i].cd
         cdef int k = dirc >> 1
         cdef int up = dirc & 1
         cdef int c, layer
@@ -959,21 +955,21 @@ cdef class Engine:
             nz = self._layer(2, layer, iz, sz)
         if nx > 0 and ny > 0 and nz > 0:
             # merge the new neighbours into the two earliest candidates
-            best, partner = self.pt[i], self.pj[i]
-            best2, partner2 = self.pt2[i], self.pj2[i]
+            best, partner = self.E[i].pt, self.E[i].pj
+            best2, partner2 = self.E[i].pt2, self.E[i].pj2
             self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner, &best2, &partner2)
-            if partner != self.pj[i] or best != self.pt[i]:
-                if partner2 == self.pj[i] and best2 == self.pt[i]:
-                    self.pc2[i] = self.pc[i]        # the old earliest became second
+            if partner != self.E[i].pj or best != self.E[i].pt:
+                if partner2 == self.E[i].pj and best2 == self.E[i].pt:
+                    self.E[i].pc2 = self.E[i].pc        # the old earliest became second
                 elif partner2 >= 0:
-                    self.pc2[i] = self.ncoll[partner2]
-                self.pt[i] = best
-                self.pj[i] = partner
-                self.pc[i] = self.ncoll[partner]
-            elif partner2 != self.pj2[i] or best2 != self.pt2[i]:
-                self.pc2[i] = self.ncoll[partner2]
-            self.pt2[i] = best2
-            self.pj2[i] = partner2
+                    self.E[i].pc2 = self.ncoll[partner2]
+                self.E[i].pt = best
+                self.E[i].pj = partner
+                self.E[i].pc = self.ncoll[partner]
+            elif partner2 != self.E[i].pj2 or best2 != self.E[i].pt2:
+                self.E[i].pc2 = self.ncoll[partner2]
+            self.E[i].pt2 = best2
+            self.E[i].pj2 = partner2
         self._predict_crossing(i)
         self._schedule(i)
         return 0
@@ -996,8 +992,8 @@ cdef class Engine:
 
     cdef int _step(self) except -1:
         """Process the earliest event.  Returns a STATUS code."""
-        cdef int i = self.hi[0]
-        cdef double T = self.hk[0]
+        cdef int i = self.H[0].i
+        cdef double T = self.H[0].k
         cdef int j
         if T < self.t_now:
             T = self.t_now
@@ -1013,31 +1009,31 @@ cdef class Engine:
         self.n_events += 1
         self.ring[self.ring_pos] = self.perm[i]
         self.ring_pos = (self.ring_pos + 1) & (RING - 1)
-        if self.pt[i] <= self.bt[i] and self.pt[i] <= self.ct[i]:
-            j = self.pj[i]
-            if self.ncoll[j] != self.pc[i]:
+        if self.E[i].pt <= self.E[i].bt and self.E[i].pt <= self.E[i].ct:
+            j = self.E[i].pj
+            if self.ncoll[j] != self.E[i].pc:
                 self.n_stale += 1
-                j = self.pj2[i]
-                if j >= 0 and self.ncoll[j] == self.pc2[i]:
+                j = self.E[i].pj2
+                if j >= 0 and self.ncoll[j] == self.E[i].pc2:
                     # the second candidate is still valid and no other can be earlier
-                    self.pt[i] = self.pt2[i]
-                    self.pj[i] = j
-                    self.pc[i] = self.pc2[i]
-                    self.pt2[i] = INFINITY
-                    self.pj2[i] = -1
+                    self.E[i].pt = self.E[i].pt2
+                    self.E[i].pj = j
+                    self.E[i].pc = self.E[i].pc2
+                    self.E[i].pt2 = INFINITY
+                    self.E[i].pj2 = -1
                     self._schedule(i)
                 else:
                     self._predict_full(i)
             else:
                 self._collide_pair(i, j, T)
-        elif self.bt[i] <= self.ct[i]:
-            if self.bre[i]:
+        elif self.E[i].bt <= self.E[i].ct:
+            if self.E[i].bre:
                 self.n_recheck += 1
                 self._advance(i, T)
                 self._predict_boundaries(i)
                 self._schedule(i)
             else:
-                self._collide_boundary(i, self.bk[i], T)
+                self._collide_boundary(i, self.E[i].bk, T)
         elif self.use_nl:
             self._rebuild(i, T)
         else:
@@ -1064,10 +1060,10 @@ cdef class Engine:
                 break
             if c_limit >= 0 and 2 * self.n_pair + self.n_wall + self.n_base >= c_limit:
                 break
-            if self.hk[0] > t_end:
+            if self.H[0].k > t_end:
                 self.t_now = t_end
                 break
-            if self.hk[0] == INFINITY:
+            if self.H[0].k == INFINITY:
                 break
             status = self._step()
             if status != STATUS_OK:
@@ -1156,13 +1152,11 @@ cdef class Engine:
             return
         old2new = np.empty(N, dtype=np.int32)
         old2new[order] = ident
-        for arr in (self._P, self._species, self._mass, self._ncoll, self._pt, self._pc,
-                    self._pt2, self._pc2, self._bt, self._bk, self._bre, self._ct, self._cd,
-                    self._perm, self._pj, self._pj2, self._hp):
+        for arr in (self._P, self._species, self._mass, self._ncoll, self._E, self._perm, self._hp):
             arr[...] = arr[order]
         cc3 = self._cc.reshape(N, 3)
         cc3[...] = cc3[order]
-        for arr in (self._pj, self._pj2, self._hi):
+        for arr in (self._E["pj"], self._E["pj2"], self._H["i"]):
             m = arr >= 0
             arr[m] = old2new[arr[m]]
         if self.use_nl:
@@ -1180,9 +1174,7 @@ cdef class Engine:
     cdef dict _arrays(self):
         return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
                 "ncoll": self._ncoll, "head": self._head, "cnext": self._cnext,
-                "cprev": self._cprev, "cc": self._cc, "pt": self._pt, "pj": self._pj,
-                "pc": self._pc, "pt2": self._pt2, "pj2": self._pj2, "pc2": self._pc2, "bt": self._bt, "bk": self._bk, "bre": self._bre, "ct": self._ct,
-                "cd": self._cd, "hk": self._hk, "hi": self._hi, "hp": self._hp, "lc": self._lc,
+                "cprev": self._cprev, "cc": self._cc, "E": self._E, "H": self._H, "hp": self._hp, "lc": self._lc,
                 "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn, "X0": self._X0}
 
     def get_state(self):
@@ -1221,8 +1213,8 @@ cdef class Engine:
     def check_heap(self):
         """Debug: verify the heap property and the position index."""
         for pos in range(self.N):
-            if self.hp[self.hi[pos]] != pos:
+            if self.hp[self.H[pos].i] != pos:
                 return False
-            if pos > 0 and self.hk[(pos - 1) >> 2] > self.hk[pos]:
+            if pos > 0 and self.H[(pos - 1) >> 2].k > self.H[pos].k:
                 return False
         return True
