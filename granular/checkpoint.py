@@ -17,10 +17,8 @@ either the previous complete checkpoint or the new one, never a torn file.
 
 from __future__ import annotations
 
-import os
 import pickle
 import signal
-import tempfile
 import time as _time
 from pathlib import Path
 
@@ -63,32 +61,19 @@ def save_checkpoint(path, sim, sampler=None) -> Path:
     from . import __version__
     from .sampling import scene_to_toml_text
 
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    directory.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = FORMAT
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["granular_version"] = __version__
-            f.attrs["time"] = sim.time
-            f.attrs["scene_toml"] = scene_to_toml_text(sim.scene)
-            _write_tree(f.create_group("state"), sim.get_state())
-            if sampler is not None:
-                f.create_dataset("sampler", data=np.void(pickle.dumps(sampler, protocol=5)))
-            f.attrs["complete"] = True
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    from .io import atomic_h5
+
+    with atomic_h5(path) as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["granular_version"] = __version__
+        f.attrs["time"] = sim.time
+        f.attrs["scene_toml"] = scene_to_toml_text(sim.scene)
+        _write_tree(f.create_group("state"), sim.get_state())
+        if sampler is not None:
+            f.create_dataset("sampler", data=np.void(pickle.dumps(sampler, protocol=5)))
+        f.attrs["complete"] = True
+    return Path(path)
 
 
 def load_checkpoint(path):

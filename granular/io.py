@@ -31,6 +31,7 @@ path and the problem.
 from __future__ import annotations
 
 import datetime as _dt
+import contextlib
 import json
 import os
 import tempfile
@@ -100,14 +101,11 @@ def _fsync_dir(directory):
         os.close(fd)
 
 
-def write_run(path, results, *, checkpoint=None, snapshots=None, scene_toml=None,
-              compression="gzip"):
-    """Write ``results`` (a :class:`granular.sampling.Results`) to ``path`` atomically.
-
-    ``checkpoint``: optional dict from ``sim.get_state()``.  ``snapshots``:
-    overrides ``results.snapshots``.  ``scene_toml`` overrides
-    ``results.scene_toml``.  Returns the path.
-    """
+@contextlib.contextmanager
+def atomic_h5(path):
+    """Open a temporary HDF5 file beside ``path`` for writing; on success it is
+    flushed, fsynced and renamed over ``path`` (``os.replace``), on any error
+    removed.  A kill at any moment leaves the old file or the new one, whole."""
     path = Path(path)
     directory = path.parent if str(path.parent) else Path(".")
     directory.mkdir(parents=True, exist_ok=True)
@@ -115,7 +113,7 @@ def write_run(path, results, *, checkpoint=None, snapshots=None, scene_toml=None
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as f:
-            _write_contents(f, results, checkpoint, snapshots, scene_toml, compression)
+            yield f
             f.flush()
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
@@ -127,7 +125,19 @@ def write_run(path, results, *, checkpoint=None, snapshots=None, scene_toml=None
         except FileNotFoundError:
             pass
         raise
-    return path
+
+
+def write_run(path, results, *, checkpoint=None, snapshots=None, scene_toml=None,
+              compression="gzip"):
+    """Write ``results`` (a :class:`granular.sampling.Results`) to ``path`` atomically.
+
+    ``checkpoint``: optional dict from ``sim.get_state()``.  ``snapshots``:
+    overrides ``results.snapshots``.  ``scene_toml`` overrides
+    ``results.scene_toml``.  Returns the path.
+    """
+    with atomic_h5(path) as f:
+        _write_contents(f, results, checkpoint, snapshots, scene_toml, compression)
+    return Path(path)
 
 
 def _write_contents(f, results, checkpoint, snapshots, scene_toml, compression):

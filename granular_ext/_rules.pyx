@@ -18,21 +18,11 @@ cimport numpy as cnp
 from libc.math cimport pow, isfinite, INFINITY
 
 from granular_ext._boundaries cimport KIND_PAIR, KIND_WALL, KIND_BASE
+from granular_ext._boundaries import _reconstruct  # shared copy/pickle helper
 
 cnp.import_array()
 
 _PY_TPFLAGS_HEAPTYPE = 1 << 9
-
-
-def _reconstruct(cls, base, args, state):
-    """Unpickle / copy a compiled object, or a Python subclass of one: build
-    ``cls`` without its own __init__, initialise the compiled base from
-    ``args`` and restore the subclass's instance dict."""
-    obj = cls.__new__(cls)
-    base.__init__(obj, *args)
-    if state:
-        obj.__dict__.update(state)
-    return obj
 
 
 def overrides_in_python(obj, names):
