@@ -440,49 +440,6 @@ cdef class Engine:
         self.E[i].cd = best_dir
 
     # ------------------------------------------------------------ prediction
-    cdef inline double _pair_time(self, Particle* a, Particle* b, double sx,
-                                  double sy, double sz, double T, double horizon) noexcept:
-        """Contact time of a and b (b's image shifted by s), INFINITY if none or
-        if it is certainly later than T + horizon (then the root is skipped:
-        tau >= c / (-2 b) since sqrt(b^2 - a c) <= -b)."""
-        cdef double dt = T - b.t
-        cdef double bx, by, bz, ux, uy, uz, dx, dy, dz, dvx, dvy, dvz
-        cdef double bb, c, aa, disc, sig
-        if self.has_g:
-            bx = b.p[0] + (b.v[0] + 0.5 * self.g[0] * dt) * dt
-            by = b.p[1] + (b.v[1] + 0.5 * self.g[1] * dt) * dt
-            bz = b.p[2] + (b.v[2] + 0.5 * self.g[2] * dt) * dt
-            ux = b.v[0] + self.g[0] * dt
-            uy = b.v[1] + self.g[1] * dt
-            uz = b.v[2] + self.g[2] * dt
-        else:
-            bx = b.p[0] + b.v[0] * dt
-            by = b.p[1] + b.v[1] * dt
-            bz = b.p[2] + b.v[2] * dt
-            ux = b.v[0]
-            uy = b.v[1]
-            uz = b.v[2]
-        dx = a.p[0] - bx - sx
-        dy = a.p[1] - by - sy
-        dz = a.p[2] - bz - sz
-        dvx = a.v[0] - ux
-        dvy = a.v[1] - uy
-        dvz = a.v[2] - uz
-        bb = dx * dvx + dy * dvy + dz * dvz
-        if bb >= 0.0:
-            return INFINITY
-        sig = a.r + b.r
-        c = dx * dx + dy * dy + dz * dz - sig * sig
-        if c <= 0.0:
-            return T          # touching or overlapping by rounding, approaching
-        if c >= -2.0 * bb * horizon:
-            return INFINITY   # not earlier than the horizon
-        aa = dvx * dvx + dvy * dvy + dvz * dvz
-        disc = bb * bb - aa * c
-        if disc <= 0.0:
-            return INFINITY   # miss (or graze within rounding)
-        return T + c / (-bb + sqrt(disc))
-
     cdef inline int _axis_neighbours(self, int k, int c, int* idx, double* sh) noexcept:
         """The (up to 3) neighbour cell coordinates along axis k and their
         periodic image shifts; returns how many."""
