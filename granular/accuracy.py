@@ -7,16 +7,16 @@ Variants of the paper's scene (study A, n1 = 525, n2 = 270)
 ------------------------------------------------------------
 :func:`variant_scene` builds one member of a *family* of methods or models:
 
-=================  ==========================================  ==================
-family             knob (``value``)                            own reference
-=================  ==========================================  ==================
-``sawtooth``       none (the paper's method; noise floor)      ``sawtooth``
-``sinusoidal``     root-finding tolerance (m)                  tolerance 1e-12 m
-``sinusoidal_rms`` tolerance; amplitude 4 A / (pi sqrt 2)      tolerance 1e-12 m
-``wall_speed``     wall-collapse threshold (m/s); None = off   smallest threshold
-``tc``             TC-model contact time t_c (s)               ``sawtooth`` (t_c = 0)
-``viscoelastic``   matching impact speed (m/s)                 same speed, long
-=================  ==========================================  ==================
+==================  ==========================================  ======================
+family              knob (``value``)                            own reference
+==================  ==========================================  ======================
+``sawtooth``        none (the paper's method; noise floor)      ``sawtooth``
+``sinusoidal``      root-finding tolerance (m)                  tolerance 1e-12 m
+``sinusoidal_rms``  tolerance; amplitude 4 A / (pi sqrt 2)      tolerance 1e-12 m
+``wall_speed``      wall-collapse threshold (m/s); None = off   smallest threshold
+``tc``              TC-model contact time t_c (s)               ``sawtooth`` (t_c = 0)
+``viscoelastic``    matching impact speed (m/s)                 same speed, long
+==================  ==========================================  ======================
 
 A sinusoidal drive or a velocity-dependent restitution is a different
 physical model, so each family is compared with its own long reference; the
@@ -45,7 +45,7 @@ the species per sample in the reference):
   ~ sqrt(2 / n_bins)) if the variant differs from the reference only by
   noise, well above 1 for a bias; ``p`` its chi-square p-value;
 * ``rms_err``: the standard error of ``rms`` itself (linearised), for error bars;
-* ``maxrel``: the largest |x - r| / r.
+* ``maxrel``: the largest ``|x - r| / r``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The ``granular`` command line.
+"""The ``granular`` command line::
 
     granular run scene.toml -o run.h5 [--equilibrate N] [--sample N] [--sample-every N]
                                       [--equilibrate-time S] [--sample-time S] [--sample-every-time S]
@@ -7,6 +7,7 @@
     granular plot run.h5 -o DIR
     granular scene paper [--n1 525 --n2 270 ...] -o scene.toml
     granular bench [...]            (forwarded to granular.bench:main)
+    granular resume CKPT -o run.h5  (continue a run stopped by a signal)
 
 Other modules add sub-commands through :data:`SUBCOMMANDS`: each maps a
 command name to a module exposing ``add_parser(subparsers)``; the parser it

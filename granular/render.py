@@ -10,16 +10,16 @@ No display is ever needed: VTK renders off-screen through EGL (or OSMesa)
 with Mesa's software rasteriser.  On Debian the system packages are
 ``libegl1 libegl-mesa0 libgl1-mesa-dri`` (see ``docs`` / the CI script).
 
-Main entry points
------------------
-``Renderer``          a reusable scene (plotter, sphere glyphs, container,
-                      base, text) updated in place frame after frame.
-``render_snapshot``   one-shot PNG / image of a state.
-``MovieWriter``       MP4 (imageio-ffmpeg) or GIF writer of RGB frames.
-``write_movie``       iterator of frames -> movie file, with a progress bar.
-``render_movie``      movie (or one frame) from a run's HDF5 ``/snapshots``.
-``capture``           movie captured while a ``Simulation`` runs, one frame
-                      every ``interval`` simulated seconds.
+Main entry points:
+
+* ``Renderer``: a reusable scene (plotter, sphere glyphs, container, base,
+  text) updated in place frame after frame;
+* ``render_snapshot``: one-shot PNG / image of a state;
+* ``MovieWriter``: MP4 (imageio-ffmpeg) or GIF writer of RGB frames;
+* ``write_movie``: iterator of frames -> movie file, with a progress bar;
+* ``render_movie``: movie (or one frame) from a run's HDF5 ``/snapshots``;
+* ``capture``: movie captured while a ``Simulation`` runs, one frame every
+  ``interval`` simulated seconds.
 
 Geometry conventions follow docs/architecture.md: a ``Cylinder`` has its axis
 along z through x = y = 0 and the base at ``z = base_height``; a ``Box``
