@@ -35,19 +35,19 @@ cdef class PlaneWall(Boundary):
     cdef public double px, py, pz   # a point of the plane
     cdef public double nx, ny, nz   # unit normal pointing INTO the domain
 
-cdef class SawtoothBase(Boundary):
+cdef class VibratingBase(Boundary):
     cdef public double amplitude, frequency, phase
-    cdef double period, speed
-    cdef long _segment(self, double t, double* te) noexcept
     cdef double _height(self, double t) noexcept
     cdef double _velocity(self, double t) noexcept
 
-cdef class SinusoidalBase(Boundary):
-    cdef public double amplitude, frequency, phase, tolerance
+cdef class SawtoothBase(VibratingBase):
+    cdef double period, speed
+    cdef long _segment(self, double t, double* te) noexcept
+
+cdef class SinusoidalBase(VibratingBase):
+    cdef public double tolerance
     cdef public int max_iterations
     cdef double omega
-    cdef double _height(self, double t) noexcept
-    cdef double _velocity(self, double t) noexcept
 
 cdef double py_predict(Boundary b, double t, const double* x, const double* v,
                        double radius, int* recheck) except? -2.0

@@ -311,17 +311,10 @@ cdef class PlaneWall(Boundary):
         return f"PlaneWall(point={list(self.point)!r}, normal={list(self.normal)!r}, kind={KINDS[self.kind]!r})"
 
 
-cdef class SawtoothBase(Boundary):
-    """The paper's vibrating base: a symmetric saw-tooth of amplitude A and
-    frequency nu (Sec. II).  The base height moves linearly between -A and +A
-    at speed 4 A nu; at phase 0 it is at -A moving up.  Impacts follow Eq. (4)
-    with the base velocity at the instant of impact.
-
-    Prediction is closed form segment by segment: within a half period the
-    gap h = z - r - z_b is a parabola, so first_contact() gives the root; if
-    it lies beyond the segment the next segment is tried.  A sphere higher than
-    A + r is first brought down to that height in one step.
-    """
+cdef class VibratingBase(Boundary):
+    """A flat base at height z_b(t) moving along z (abstract): subclasses give
+    the height and velocity; contact geometry and the Python faces are shared.
+    Impacts follow Eq. (4) with the base velocity at the instant of impact."""
 
     def __init__(self, double amplitude, double frequency, double phase=0.0):
         Boundary.__init__(self, "base")
@@ -334,6 +327,53 @@ cdef class SawtoothBase(Boundary):
         self.amplitude = amplitude
         self.frequency = frequency
         self.phase = phase - floor(phase)
+
+    cdef double _height(self, double t) noexcept:
+        return 0.0
+
+    cdef double _velocity(self, double t) noexcept:
+        return 0.0
+
+    def height(self, double t):
+        return self._height(t)
+
+    def velocity(self, double t):
+        return self._velocity(t)
+
+    cdef int c_contact(self, double t, const double* x, const double* v,
+                       double radius, double* n, double* vw) except -1:
+        n[0] = 0.0
+        n[1] = 0.0
+        n[2] = -1.0
+        vw[0] = vw[1] = 0.0
+        vw[2] = self._velocity(t)
+        return 0
+
+    def predict(self, double t, position, velocity, double radius):
+        return self._predict_compiled(t, position, velocity, radius)
+
+    def contact(self, double t, position, velocity, double radius):
+        return self._contact_compiled(t, position, velocity, radius)
+
+    def inside(self, positions, radii):
+        p = np.asarray(positions, dtype=float)
+        return p[:, 2] - np.asarray(radii) >= self.amplitude - 1e-12
+
+
+cdef class SawtoothBase(VibratingBase):
+    """The paper's vibrating base: a symmetric saw-tooth of amplitude A and
+    frequency nu (Sec. II).  The base height moves linearly between -A and +A
+    at speed 4 A nu; at phase 0 it is at -A moving up.  Impacts follow Eq. (4)
+    with the base velocity at the instant of impact.
+
+    Prediction is closed form segment by segment: within a half period the
+    gap h = z - r - z_b is a parabola, so first_contact() gives the root; if
+    it lies beyond the segment the next segment is tried.  A sphere higher than
+    A + r is first brought down to that height in one step.
+    """
+
+    def __init__(self, double amplitude, double frequency, double phase=0.0):
+        VibratingBase.__init__(self, amplitude, frequency, phase)
         self.period = 1.0 / frequency
         self.speed = 4.0 * amplitude * frequency
 
@@ -357,12 +397,6 @@ cdef class SawtoothBase(Boundary):
     cdef double _velocity(self, double t) noexcept:
         cdef double te
         return self.speed if (self._segment(t, &te) % 2 == 0) else -self.speed
-
-    def height(self, double t):
-        return self._height(t)
-
-    def velocity(self, double t):
-        return self._velocity(t)
 
     cdef double c_predict(self, double t, const double* x, const double* v,
                           double radius, int* recheck) except? -2.0:
@@ -396,25 +430,6 @@ cdef class SawtoothBase(Boundary):
         recheck[0] = 1
         return t0
 
-    cdef int c_contact(self, double t, const double* x, const double* v,
-                       double radius, double* n, double* vw) except -1:
-        n[0] = 0.0
-        n[1] = 0.0
-        n[2] = -1.0
-        vw[0] = vw[1] = 0.0
-        vw[2] = self._velocity(t)
-        return 0
-
-    def predict(self, double t, position, velocity, double radius):
-        return self._predict_compiled(t, position, velocity, radius)
-
-    def contact(self, double t, position, velocity, double radius):
-        return self._contact_compiled(t, position, velocity, radius)
-
-    def inside(self, positions, radii):
-        p = np.asarray(positions, dtype=float)
-        return p[:, 2] - np.asarray(radii) >= self.amplitude - 1e-12
-
     def to_dict(self):
         return {"amplitude": self.amplitude, "frequency": self.frequency, "phase": self.phase}
 
@@ -430,7 +445,7 @@ cdef class SawtoothBase(Boundary):
                 f"phase={self.phase!r})")
 
 
-cdef class SinusoidalBase(Boundary):
+cdef class SinusoidalBase(VibratingBase):
     """A base moving as z_b = A sin(2 pi (nu t + phase)), Eq. (4) at impact.
 
     The contact time is transcendental.  It is found by conservative
@@ -446,18 +461,11 @@ cdef class SinusoidalBase(Boundary):
 
     def __init__(self, double amplitude, double frequency, double phase=0.0,
                  double tolerance=1e-10, int max_iterations=64):
-        Boundary.__init__(self, "base")
-        if not (amplitude >= 0.0 and isfinite(amplitude)):
-            raise ValueError(f"amplitude = {amplitude!r} is invalid: must be a finite length >= 0")
-        if not (frequency > 0.0 and isfinite(frequency)):
-            raise ValueError(f"frequency = {frequency!r} is invalid: must be a positive finite frequency")
+        VibratingBase.__init__(self, amplitude, frequency, phase)
         if not (tolerance > 0.0 and isfinite(tolerance)):
             raise ValueError(f"tolerance = {tolerance!r} is invalid: must be a positive length")
         if max_iterations < 1:
             raise ValueError(f"max_iterations = {max_iterations!r} is invalid: must be >= 1")
-        self.amplitude = amplitude
-        self.frequency = frequency
-        self.phase = phase - floor(phase)
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.omega = 2.0 * M_PI * frequency
@@ -467,12 +475,6 @@ cdef class SinusoidalBase(Boundary):
 
     cdef double _velocity(self, double t) noexcept:
         return self.amplitude * self.omega * cos(self.omega * t + 2.0 * M_PI * self.phase)
-
-    def height(self, double t):
-        return self._height(t)
-
-    def velocity(self, double t):
-        return self._velocity(t)
 
     cdef double c_predict(self, double t, const double* x, const double* v,
                           double radius, int* recheck) except? -2.0:
@@ -508,25 +510,6 @@ cdef class SinusoidalBase(Boundary):
             t0 = t0 + delta
         recheck[0] = 1
         return t0
-
-    cdef int c_contact(self, double t, const double* x, const double* v,
-                       double radius, double* n, double* vw) except -1:
-        n[0] = 0.0
-        n[1] = 0.0
-        n[2] = -1.0
-        vw[0] = vw[1] = 0.0
-        vw[2] = self._velocity(t)
-        return 0
-
-    def predict(self, double t, position, velocity, double radius):
-        return self._predict_compiled(t, position, velocity, radius)
-
-    def contact(self, double t, position, velocity, double radius):
-        return self._contact_compiled(t, position, velocity, radius)
-
-    def inside(self, positions, radii):
-        p = np.asarray(positions, dtype=float)
-        return p[:, 2] - np.asarray(radii) >= self.amplitude - 1e-12
 
     def to_dict(self):
         return {"amplitude": self.amplitude, "frequency": self.frequency, "phase": self.phase,
