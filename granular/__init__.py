@@ -28,7 +28,7 @@ _LAZY = {
     "WALL_STABILISER": "ledger", "BASE_STABILISER": "ledger", "KINDS": "ledger",
     # extension points
     "Boundary": "boundaries", "CylinderWall": "boundaries", "SawtoothBase": "boundaries",
-    "SinusoidalBase": "boundaries", "PlaneWall": "boundaries",
+    "SinusoidalBase": "boundaries", "PlaneWall": "boundaries", "VibratingBase": "boundaries",
     # measurement, storage, restart
     "Protocol": "sampling", "sample_run": "sampling", "Results": "sampling",
     "Grid": "observables", "block_average": "observables",

@@ -10,6 +10,6 @@ the boundary by ``attach(gravity)`` (``self.gravity``, ``self.gz``...).
 """
 
 from granular_ext._boundaries import (  # noqa: F401
-    KINDS, Boundary, CylinderWall, PlaneWall, SawtoothBase, SinusoidalBase)
+    KINDS, Boundary, CylinderWall, PlaneWall, SawtoothBase, SinusoidalBase, VibratingBase)
 
-__all__ = ["Boundary", "CylinderWall", "PlaneWall", "SawtoothBase", "SinusoidalBase", "KINDS"]
+__all__ = ["Boundary", "CylinderWall", "PlaneWall", "SawtoothBase", "SinusoidalBase", "VibratingBase", "KINDS"]
