@@ -218,3 +218,21 @@ def test_real_engine_checkpoint_round_trip(tmp_path):
         if isinstance(v, np.ndarray):
             assert np.array_equal(back[k], v), k
     assert rf.scene == sim.scene
+
+
+def test_run_file_reruns_to_the_same_result(tmp_path):
+    """A run file holds enough to rebuild and rerun its run: the rerun gives
+    bit-identical observables (issue "Measurements", storage)."""
+    pytest.importorskip("granular_ext._loop")
+    from granular.sampling import Protocol, sample_run
+    from granular.scene import paper_scene
+    from granular.simulation import Simulation
+
+    res = sample_run(Simulation(paper_scene(n1=40, n2=20, seed=3)),
+                     Protocol(equilibrate=20, sample_every=5, sample=40))
+    rf = read_run(write_run(tmp_path / "r.h5", res))
+    again = sample_run(Simulation(rf.scene), rf.results.protocol, grid=rf.results.grid)
+    assert again.n_samples == res.n_samples
+    for name in ("eta_z", "eta_rz", "T_z", "velocity", "rate", "mean_energy"):
+        np.testing.assert_array_equal(np.asarray(again[name].mean), np.asarray(res[name].mean), err_msg=name)
+    np.testing.assert_array_equal(again.ledger.count, res.ledger.count)
