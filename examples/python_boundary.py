@@ -28,37 +28,12 @@ checks it).  For full speed write the same two methods in Cython against
 from __future__ import annotations
 
 import argparse
-import math
 import warnings
 
 import numpy as np
 
 import granular
-
-
-def first_contact(c: float, b: float, a: float) -> float:
-    """Smallest tau >= 0 with c + b tau + a tau^2 = 0 while the gap closes (inf if never).
-
-    c: the gap now (<= 0: touching, or overlapping by rounding), b: its rate,
-    a: half its second derivative.  Same branches as granular_ext/_kinematics.pxd.
-    """
-    if c <= 0.0:
-        if b < 0.0:
-            return 0.0                      # touching and approaching: now
-        if a < 0.0:
-            return 0.0 if b == 0.0 else -b / a   # separating, brought back by gravity
-        return math.inf
-    if a == 0.0:
-        return -c / b if b < 0.0 else math.inf
-    disc = b * b - 4.0 * a * c
-    if disc < 0.0:
-        return math.inf
-    if b < 0.0:
-        q = 0.5 * (-b + math.sqrt(disc))    # no cancellation: the first root is c / q
-        return c / q
-    if a < 0.0:
-        return (b + math.sqrt(disc)) / (-2.0 * a)
-    return math.inf
+from granular.boundaries import first_contact   # plain-Python twin of the compiled kernel
 
 
 class Lid(granular.Boundary):

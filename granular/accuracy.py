@@ -57,6 +57,7 @@ import attrs
 import numpy as np
 
 from . import observables as obs
+from .boundaries import first_contact
 from .errors import CollapseError
 from .scene import (Box, RandomInitial, Restitution, Scene, SinusoidalDrive, Species, Stabilisers,
                     StaticBase, paper_scene)
@@ -512,25 +513,6 @@ def grazing_probe(tolerance: float, gamma: float = 1.2, c_base: float = 0.3, n: 
 # --------------------------------------------------------------------------- sinusoidal root finder
 
 
-def _first_contact_py(c: float, b: float, a: float) -> float:
-    """Python mirror of granular_ext._kinematics.first_contact."""
-    if c <= 0.0:
-        if b < 0.0:
-            return 0.0
-        if a < 0.0:
-            return 0.0 if b == 0.0 else -b / a
-        return math.inf
-    if a == 0.0:
-        return -c / b if b < 0.0 else math.inf
-    disc = b * b - 4.0 * a * c
-    if disc < 0.0:
-        return math.inf
-    if b < 0.0:
-        return c / (0.5 * (-b + math.sqrt(disc)))
-    if a < 0.0:
-        return (b + math.sqrt(disc)) / (-2.0 * a)
-    return math.inf
-
 
 def sinusoidal_predict_py(amplitude: float, frequency: float, phase: float, tolerance: float, gz: float,
                           t: float, z: float, vz: float, radius: float, max_iterations: int = 64):
@@ -547,7 +529,7 @@ def sinusoidal_predict_py(amplitude: float, frequency: float, phase: float, tole
         G = 0.0
     t0 = t
     if h0 > A:
-        tau = _first_contact_py(h0 - A, vz, a)
+        tau = first_contact(h0 - A, vz, a)
         if tau == math.inf:
             return math.inf, 0, False
         t0 = t + tau
@@ -560,7 +542,7 @@ def sinusoidal_predict_py(amplitude: float, frequency: float, phase: float, tole
                 return t0, it + 1, False
             if h < 0.0:
                 h = 0.0
-        delta = _first_contact_py(h, w, -0.5 * G)
+        delta = first_contact(h, w, -0.5 * G)
         if delta == math.inf:
             return math.inf, it + 1, False
         if delta <= 0.0:

@@ -28,14 +28,17 @@ cdef class Boundary:
     cdef int c_contact(self, double t, const double* x, const double* v,
                        double radius, double* n, double* vw) except -1
 
-cdef class CylinderWall(Boundary):
+cdef class CompiledBoundary(Boundary):
+    pass
+
+cdef class CylinderWall(CompiledBoundary):
     cdef public double radius
 
-cdef class PlaneWall(Boundary):
+cdef class PlaneWall(CompiledBoundary):
     cdef public double px, py, pz   # a point of the plane
     cdef public double nx, ny, nz   # unit normal pointing INTO the domain
 
-cdef class VibratingBase(Boundary):
+cdef class VibratingBase(CompiledBoundary):
     cdef public double amplitude, frequency, phase
     cdef double _height(self, double t) noexcept
     cdef double _velocity(self, double t) noexcept

@@ -164,7 +164,19 @@ cdef int py_contact(Boundary b, double t, const double* x, const double* v,
     return 0
 
 
-cdef class CylinderWall(Boundary):
+cdef class CompiledBoundary(Boundary):
+    """Base of boundaries written in Cython: its Python faces ``predict`` and
+    ``contact`` call the subclass's ``c_predict`` / ``c_contact`` kernels, so
+    tests and Python code see exactly what the event loop sees."""
+
+    def predict(self, double t, position, velocity, double radius):
+        return self._predict_compiled(t, position, velocity, radius)
+
+    def contact(self, double t, position, velocity, double radius):
+        return self._contact_compiled(t, position, velocity, radius)
+
+
+cdef class CylinderWall(CompiledBoundary):
     """Side wall of a vertical cylinder of radius R (axis z), Eq. (3).
 
     Free flight in x-y is linear (gravity must be along z), so the contact time
@@ -209,12 +221,6 @@ cdef class CylinderWall(Boundary):
         vw[0] = vw[1] = vw[2] = 0.0
         return 0
 
-    def predict(self, double t, position, velocity, double radius):
-        return self._predict_compiled(t, position, velocity, radius)
-
-    def contact(self, double t, position, velocity, double radius):
-        return self._contact_compiled(t, position, velocity, radius)
-
     def inside(self, positions, radii):
         p = np.asarray(positions, dtype=float)
         return np.hypot(p[:, 0], p[:, 1]) <= self.radius - np.asarray(radii) + 1e-12 * self.radius
@@ -233,7 +239,7 @@ cdef class CylinderWall(Boundary):
         return f"CylinderWall(radius={self.radius!r})"
 
 
-cdef class PlaneWall(Boundary):
+cdef class PlaneWall(CompiledBoundary):
     """A flat immobile hard wall: the domain is where (x - p) . n >= r.
 
     ``normal`` points into the domain.  Under gravity the gap is a parabola in
@@ -272,12 +278,6 @@ cdef class PlaneWall(Boundary):
         vw[0] = vw[1] = vw[2] = 0.0
         return 0
 
-    def predict(self, double t, position, velocity, double radius):
-        return self._predict_compiled(t, position, velocity, radius)
-
-    def contact(self, double t, position, velocity, double radius):
-        return self._contact_compiled(t, position, velocity, radius)
-
     def inside(self, positions, radii):
         p = np.asarray(positions, dtype=float) - np.array([self.px, self.py, self.pz])
         return p @ np.array([self.nx, self.ny, self.nz]) >= np.asarray(radii) - 1e-12
@@ -311,7 +311,7 @@ cdef class PlaneWall(Boundary):
         return f"PlaneWall(point={list(self.point)!r}, normal={list(self.normal)!r}, kind={KINDS[self.kind]!r})"
 
 
-cdef class VibratingBase(Boundary):
+cdef class VibratingBase(CompiledBoundary):
     """A flat base at height z_b(t) moving along z (abstract): subclasses give
     the height and velocity; contact geometry and the Python faces are shared.
     Impacts follow Eq. (4) with the base velocity at the instant of impact."""
@@ -348,12 +348,6 @@ cdef class VibratingBase(Boundary):
         vw[0] = vw[1] = 0.0
         vw[2] = self._velocity(t)
         return 0
-
-    def predict(self, double t, position, velocity, double radius):
-        return self._predict_compiled(t, position, velocity, radius)
-
-    def contact(self, double t, position, velocity, double radius):
-        return self._contact_compiled(t, position, velocity, radius)
 
     def inside(self, positions, radii):
         p = np.asarray(positions, dtype=float)

@@ -260,6 +260,18 @@ cdef class ViscoelasticRestitution(CollisionRule):
         return (_reconstruct, (type(self), ViscoelasticRestitution, (d["pair"], d["wall"], d["base"]), getattr(self, '__dict__', None)))
 
 
+def _inner_to_dict(CollisionRule inner):
+    """The wrapped rule of TCModel / ElasticBelow as ``{"class": path, **params}``."""
+    return {"class": f"{type(inner).__module__}.{type(inner).__qualname__}", **inner.to_dict()}
+
+
+def _inner_from_dict(d):
+    import importlib
+    d = dict(d)
+    mod, _, name = d.pop("class").rpartition(".")
+    return getattr(importlib.import_module(mod), name).from_dict(d)
+
+
 cdef class TCModel(CollisionRule):
     """Luding & McNamara's TC model (cond-mat/9810009): an impact is elastic
     (c = 1) if a participant's previous impact was less than ``contact_time``
@@ -300,16 +312,11 @@ cdef class TCModel(CollisionRule):
         self.last = np.array(state["last"], dtype=np.float64)
 
     def to_dict(self):
-        return {"contact_time": self.contact_time,
-                "inner": {"class": f"{type(self.inner).__module__}.{type(self.inner).__qualname__}",
-                          **self.inner.to_dict()}}
+        return {"contact_time": self.contact_time, "inner": _inner_to_dict(self.inner)}
 
     @classmethod
     def from_dict(cls, d):
-        import importlib
-        inner = dict(d["inner"])
-        mod, _, name = inner.pop("class").rpartition(".")
-        return cls(getattr(importlib.import_module(mod), name).from_dict(inner), d["contact_time"])
+        return cls(_inner_from_dict(d["inner"]), d["contact_time"])
 
     def __reduce__(self):
         return (_reconstruct, (type(self), TCModel, (self.inner, self.contact_time), getattr(self, '__dict__', None)))
@@ -343,16 +350,11 @@ cdef class ElasticBelow(CollisionRule):
         return self.c_restitution(kind, i, j, species_i, species_j, normal_speed, time)
 
     def to_dict(self):
-        return {"speed": self.speed,
-                "inner": {"class": f"{type(self.inner).__module__}.{type(self.inner).__qualname__}",
-                          **self.inner.to_dict()}}
+        return {"speed": self.speed, "inner": _inner_to_dict(self.inner)}
 
     @classmethod
     def from_dict(cls, d):
-        import importlib
-        inner = dict(d["inner"])
-        mod, _, name = inner.pop("class").rpartition(".")
-        return cls(getattr(importlib.import_module(mod), name).from_dict(inner), d["speed"])
+        return cls(_inner_from_dict(d["inner"]), d["speed"])
 
     def __reduce__(self):
         return (_reconstruct, (type(self), ElasticBelow, (self.inner, self.speed), getattr(self, '__dict__', None)))
