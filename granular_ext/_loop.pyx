@@ -37,6 +37,9 @@ from granular_ext._rules cimport CollisionRule, call_restitution
 
 cnp.import_array()
 
+cdef extern from *:
+    void prefetch "__builtin_prefetch" (const void* addr) noexcept nogil
+
 cdef struct Particle:
     double p[3]     # position at local time t
     double v[3]     # velocity at local time t
@@ -78,6 +81,18 @@ STATUS_OK = 0
 STATUS_ZERO_TIME = 1
 STATUS_RATE = 2
 RING = 256
+
+
+def _aligned(shape, dtype, fill=0, int lead=0):
+    """An array whose element ``lead`` starts on a 64-byte cache line (a view
+    into a slightly larger buffer): hot records never straddle two lines."""
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape))
+    buf = np.zeros((n + lead) * dtype.itemsize + 128, dtype=np.uint8)
+    off = (-(buf.ctypes.data + lead * dtype.itemsize)) % 64
+    arr = buf[off:off + (n + lead) * dtype.itemsize].view(dtype)
+    arr[...] = fill
+    return arr[lead:].reshape(shape)
 
 
 cdef class Engine:
@@ -173,7 +188,7 @@ cdef class Engine:
         self.sp = <int*>cnp.PyArray_DATA(self._species)
         self._mass = np.array(masses, dtype=np.float64, copy=True)
         self.m = <double*>cnp.PyArray_DATA(self._mass)
-        self._ncoll = np.zeros(self.N, dtype=np.int64)
+        self._ncoll = _aligned(self.N, np.int64)
         self._perm = np.arange(self.N, dtype=np.int32)
         self.perm = <int*>cnp.PyArray_DATA(self._perm)
         self.reorder_every = 50 * self.N + 10000
@@ -189,24 +204,27 @@ cdef class Engine:
         self.has_g = self.g[0] != 0.0 or self.g[1] != 0.0 or self.g[2] != 0.0
         ncells = self.nc[0] * self.nc[1] * self.nc[2]
         self._head = np.full(ncells, -1, dtype=np.int32)
-        self._cnext = np.full(self.N, -1, dtype=np.int32)
-        self._cprev = np.full(self.N, -1, dtype=np.int32)
-        self._cc = np.zeros(3 * self.N, dtype=np.int32)
+        self._cnext = _aligned(self.N, np.int32, -1)
+        self._cprev = _aligned(self.N, np.int32, -1)
+        self._cc = _aligned(3 * self.N, np.int32)
         self.head = <int*>cnp.PyArray_DATA(self._head)
         self.cnext = <int*>cnp.PyArray_DATA(self._cnext)
         self.cprev = <int*>cnp.PyArray_DATA(self._cprev)
         self.cc = <int*>cnp.PyArray_DATA(self._cc)
-        self._E = np.zeros(self.N, dtype=EV_DTYPE)
+        self._E = _aligned(self.N, EV_DTYPE)
         for name in ("pt", "pt2", "bt", "ct"):
             self._E[name] = INFINITY
         for name in ("pj", "pj2", "bk", "cd"):
             self._E[name] = -1
         self.E = <Ev*>cnp.PyArray_DATA(self._E)
-        self._H = np.zeros(self.N, dtype=HEAP_DTYPE)
+        # three entries of padding in front: the 4 children 4p+1..4p+4 of any
+        # node p then share one cache line
+        self._H = _aligned(self.N, HEAP_DTYPE, lead=3)
         self._H["k"] = INFINITY
         self._H["i"] = np.arange(self.N, dtype=np.int32)
         self.H = <HEnt*>cnp.PyArray_DATA(self._H)
-        self._hp = np.arange(self.N, dtype=np.int32)
+        self._hp = _aligned(self.N, np.int32)
+        self._hp[:] = np.arange(self.N, dtype=np.int32)
         self.hp = <int*>cnp.PyArray_DATA(self._hp)
         self.bounds = list(boundaries)
         self.n_bounds = len(self.bounds)
@@ -252,9 +270,9 @@ cdef class Engine:
             self.shv[sc][1] = (((sc // 3) % 3) - 1) * self.box[1]
             self.shv[sc][2] = ((sc // 9) - 1) * self.box[2]
         if self.use_nl:
-            self._X0 = np.zeros(3 * self.N)
+            self._X0 = _aligned(3 * self.N, np.float64)
             self.X0 = <double*>cnp.PyArray_DATA(self._X0)
-            self._nn = np.zeros(self.N, dtype=np.int32)
+            self._nn = _aligned(self.N, np.int32)
             self.nn = <int*>cnp.PyArray_DATA(self._nn)
             self._set_capacity(16)
             for i in range(self.N):
@@ -561,7 +579,7 @@ cdef class Engine:
     # -------------------------------------------------------- neighbour lists
     cdef void _set_capacity(self, int K) noexcept:
         cdef int i, k
-        new = np.full(self.N * K, -1, dtype=np.int32)
+        new = _aligned(self.N * K, np.int32, -1)
         if self.K > 0:
             old = self._nl.reshape(self.N, self.K)
             new.reshape(self.N, K)[:, :self.K] = old
@@ -659,6 +677,7 @@ cdef class Engine:
             for k in range(m):
                 e = row[start + k]
                 j = e // 27
+                prefetch(&self.P[j])     # the candidates' records load in parallel
                 J[k] = j
                 E[k] = e - 27 * j
             self._candidates(i, J, E, m, best, partner, best2, partner2)
