@@ -81,6 +81,9 @@ STATUS_OK = 0
 STATUS_ZERO_TIME = 1
 STATUS_RATE = 2
 RING = 256
+# from this many particles on, the records no longer fit in a core's L2 cache
+# (about 300 bytes each) and the loop prefetches the next event's records
+PREFETCH_MIN_N = 8192
 
 
 def _aligned(shape, dtype, fill=0, int lead=0):
@@ -147,6 +150,8 @@ cdef class Engine:
     # lists the particles whose list centres X0 are closer than sigma + shell;
     # it rebuilds its list when it has moved shell/2 from its centre
     cdef readonly bint use_nl
+    # large scenes (records beyond the L2 cache): prefetch the next event's records
+    cdef public bint prefetch_next
     cdef readonly double shell
     cdef readonly int K
     cdef object _nl, _nn, _X0
@@ -262,6 +267,7 @@ cdef class Engine:
             self.ring[i] = -1
         self.shell = shell
         self.use_nl = shell > 0.0
+        self.prefetch_next = self.N >= PREFETCH_MIN_N
         self.n_nlist = 0
         self.K = 0
         cdef int sc
@@ -504,6 +510,7 @@ cdef class Engine:
                     j = head[base_y + ix[u]]
                     while j >= 0:
                         if j != i:
+                            prefetch(&self.P[j])
                             J[m] = j
                             E[m] = code
                             m += 1
@@ -970,7 +977,17 @@ cdef class Engine:
         """Process the earliest event.  Returns a STATUS code."""
         cdef int i = self.H[0].i
         cdef double T = self.H[0].k
-        cdef int j
+        cdef int j, c, nxt
+        # the next event is most likely the root's earliest child: start
+        # loading its records while this one is processed
+        if self.prefetch_next:
+            nxt = 1
+            for c in range(2, 5):
+                if self.H[c].k < self.H[nxt].k:
+                    nxt = c
+            nxt = self.H[nxt].i
+            prefetch(&self.E[nxt])
+            prefetch(&self.P[nxt])
         if T < self.t_now:
             T = self.t_now
         # collapse detection: runs of zero-time events
@@ -987,6 +1004,10 @@ cdef class Engine:
         self.ring_pos = (self.ring_pos + 1) & (RING - 1)
         if self.E[i].pt <= self.E[i].bt and self.E[i].pt <= self.E[i].ct:
             j = self.E[i].pj
+            prefetch(&self.P[j])
+            if self.use_nl:
+                prefetch(&self.nl[i * self.K])
+                prefetch(&self.nl[j * self.K])
             if self.ncoll[j] != self.E[i].pc:
                 self.n_stale += 1
                 j = self.E[i].pj2
