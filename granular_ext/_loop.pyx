@@ -60,6 +60,14 @@ cdef struct Ev:
     short bre        # boundary event is only a re-check
     short cd         # crossing direction (2 axis + up), -2 list expiry
 
+# a walk over the particles of up to 27 cells, the cells' lists side by side
+cdef struct CellWalk:
+    int C[27]        # the next member of each unfinished cell list
+    int CE[27]       # that cell's periodic image code
+    int nact         # unfinished lists this round
+    int q            # position in this round
+    int k2           # lists carried to the next round
+
 # a heap entry: key and particle side by side
 cdef struct HEnt:
     double k
@@ -486,19 +494,14 @@ cdef class Engine:
             n += 1
         return n
 
-    cdef void _scan_cells(self, int i, int* ix, double* sx, int nx, int* iy, double* sy,
-                          int ny, int* iz, double* sz, int nz, double* best,
-                          int* partner, double* best2, int* partner2) noexcept:
-        """Earliest two pair collisions of i with the particles of the given
-        cells: gather the candidates (with their image codes), then evaluate
-        them in blocks (see _candidates)."""
-        cdef int* head = self.head
-        cdef int* cnext = self.cnext
-        cdef int J[64]
-        cdef int E[64]
-        cdef int u, w, z, j, code, m = 0
-        cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1], base_z, base_y
-        cdef int cz, cy
+    cdef inline void _walk_start(self, CellWalk* cw, int* ix, double* sx, int nx, int* iy,
+                                 double* sy, int ny, int* iz, double* sz, int nz) noexcept:
+        """Start a walk over the cells ix x iy x iz (shifts s: periodic images).
+        The cells' lists are walked side by side, one member of each per round,
+        so that their loads are independent (memory-level parallelism)."""
+        cdef int u, w, z, j, cz, cy, base_z, base_y
+        cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1]
+        cw.nact = 0
         for z in range(nz):
             base_z = n01 * iz[z]
             cz = 9 * ((1 if sz[z] > 0 else (-1 if sz[z] < 0 else 0)) + 1)
@@ -506,18 +509,54 @@ cdef class Engine:
                 base_y = base_z + n0 * iy[w]
                 cy = cz + 3 * ((1 if sy[w] > 0 else (-1 if sy[w] < 0 else 0)) + 1)
                 for u in range(nx):
-                    code = cy + (1 if sx[u] > 0 else (-1 if sx[u] < 0 else 0)) + 1
-                    j = head[base_y + ix[u]]
-                    while j >= 0:
-                        if j != i:
-                            prefetch(&self.P[j])
-                            J[m] = j
-                            E[m] = code
-                            m += 1
-                            if m == 64:
-                                self._candidates(i, J, E, m, best, partner, best2, partner2)
-                                m = 0
-                        j = cnext[j]
+                    j = self.head[base_y + ix[u]]
+                    cw.C[cw.nact] = j
+                    cw.CE[cw.nact] = cy + (1 if sx[u] > 0 else (-1 if sx[u] < 0 else 0)) + 1
+                    cw.nact += (j >= 0)
+        cw.q = 0
+        cw.k2 = 0
+
+    cdef inline int _walk_next(self, CellWalk* cw, int* code) noexcept:
+        """The next particle of the walk (its image code in code), -1 at the end."""
+        cdef int j, nj
+        while cw.q >= cw.nact:
+            if cw.k2 == 0:
+                return -1
+            cw.nact = cw.k2
+            cw.q = 0
+            cw.k2 = 0
+        j = cw.C[cw.q]
+        code[0] = cw.CE[cw.q]
+        cw.q += 1
+        nj = self.cnext[j]
+        cw.C[cw.k2] = nj
+        cw.CE[cw.k2] = code[0]
+        cw.k2 += (nj >= 0)
+        return j
+
+    cdef void _scan_cells(self, int i, int* ix, double* sx, int nx, int* iy, double* sy,
+                          int ny, int* iz, double* sz, int nz, double* best,
+                          int* partner, double* best2, int* partner2) noexcept:
+        """Earliest two pair collisions of i with the particles of the given
+        cells: gather the candidates (with their image codes), then evaluate
+        them in blocks (see _candidates)."""
+        cdef int J[64]
+        cdef int E[64]
+        cdef int j, code, m = 0
+        cdef CellWalk cw
+        self._walk_start(&cw, ix, sx, nx, iy, sy, ny, iz, sz, nz)
+        while True:
+            j = self._walk_next(&cw, &code)
+            if j < 0:
+                break
+            if j != i:
+                prefetch(&self.P[j])
+                J[m] = j
+                E[m] = code
+                m += 1
+                if m == 64:
+                    self._candidates(i, J, E, m, best, partner, best2, partner2)
+                    m = 0
         if m:
             self._candidates(i, J, E, m, best, partner, best2, partner2)
 
@@ -618,31 +657,28 @@ cdef class Engine:
         cdef double sx[3]
         cdef double sy[3]
         cdef double sz[3]
-        cdef int nx, ny, nz, u, w, z, j, code
+        cdef int nx, ny, nz, j, code
         cdef double dx, dy, dz, reach, ri = self.P[i].r
         cdef double* Xi = &self.X0[3 * i]
         cdef double* Xj
+        cdef CellWalk cw
         nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
         ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
         nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
-        for z in range(nz):
-            for w in range(ny):
-                for u in range(nx):
-                    j = self.head[self._cell_index(ix[u], iy[w], iz[z])]
-                    while j >= 0:
-                        if j != i and (not only_higher or j > i):
-                            Xj = &self.X0[3 * j]
-                            dx = Xi[0] - Xj[0] - sx[u]
-                            dy = Xi[1] - Xj[1] - sy[w]
-                            dz = Xi[2] - Xj[2] - sz[z]
-                            reach = ri + self.P[j].r + self.shell
-                            if dx * dx + dy * dy + dz * dz < reach * reach:
-                                code = ((1 if sx[u] > 0 else (-1 if sx[u] < 0 else 0)) + 1
-                                        + 3 * ((1 if sy[w] > 0 else (-1 if sy[w] < 0 else 0)) + 1)
-                                        + 9 * ((1 if sz[z] > 0 else (-1 if sz[z] < 0 else 0)) + 1))
-                                self._add_entry(i, j * 27 + code)
-                                self._add_entry(j, i * 27 + (26 - code))
-                        j = self.cnext[j]
+        self._walk_start(&cw, ix, sx, nx, iy, sy, ny, iz, sz, nz)
+        while True:
+            j = self._walk_next(&cw, &code)
+            if j < 0:
+                break
+            if j != i and (not only_higher or j > i):
+                Xj = &self.X0[3 * j]
+                dx = Xi[0] - Xj[0] - self.shv[code][0]
+                dy = Xi[1] - Xj[1] - self.shv[code][1]
+                dz = Xi[2] - Xj[2] - self.shv[code][2]
+                reach = ri + self.P[j].r + self.shell
+                if dx * dx + dy * dy + dz * dz < reach * reach:
+                    self._add_entry(i, j * 27 + code)
+                    self._add_entry(j, i * 27 + (26 - code))
 
     cdef void _remove_entry(self, int j, int i) noexcept:
         cdef int k, n = self.nn[j]
