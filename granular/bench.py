@@ -10,7 +10,10 @@ and the event mix.  Scenes:
 * ``box``: elastic hard spheres in a periodic box at packing fraction 0.3 and
   0.5 for N = 1 000, 10 000, 100 000 (lattice start, melted first);
 * ``cost``: what a scene pays for what it does not use (no gravity, no base,
-  one species) against the same scene with them (issue "model no more").
+  one species) against the same scene with them (issue "model no more");
+* ``scaling``: the CPU time per collision of the box at each N, relative to
+  the smallest N, beside the growth of log N (an O(log N) calendar would
+  grow no faster; memory traffic makes real machines grow faster).
 
 Speeds are measured in one process, one core, back to back: compare them as
 ratios within a run, not across machines.  ``seconds`` is wall time;
@@ -142,11 +145,34 @@ def _cost(args) -> list[dict]:
     return []
 
 
+def _scaling(args) -> list[dict]:
+    ns = sorted(args.n)
+    for eta in args.eta:
+        first = None
+        for n in ns:
+            per = args.box_collisions if n <= 10_000 else max(2.0, args.box_collisions / 10)
+            d = bench_scene(f"box_elastic_eta{eta}", box_scene(n, eta, seed=args.seed),
+                            warm_collisions=args.box_warm, collisions=per,
+                            min_seconds=args.min_seconds, packing_fraction=eta)
+            cost = d["cpu_seconds"] / d["collisions"]
+            if first is None:
+                first = (n, cost)
+            row = {"scene": f"scaling_eta{eta}", "n": n, "packing_fraction": eta,
+                   "events": d["events"], "collisions": d["collisions"],
+                   "seconds": d["seconds"], "cpu_seconds": d["cpu_seconds"],
+                   "events_per_s": d["events_per_s"], "collisions_per_s": d["collisions_per_s"],
+                   "ns_per_collision": round(cost * 1e9, 1),
+                   "growth": round(cost / first[1], 3),
+                   "log_n_growth": round(math.log(n) / math.log(first[0]), 3)}
+            print(json.dumps(row), flush=True)
+    return []
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="granular bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("which", nargs="*", default=["paper", "box"],
-                   choices=["paper", "box", "cost", "all"], help="benchmarks to run")
+                   choices=["paper", "box", "cost", "scaling", "all"], help="benchmarks to run")
     p.add_argument("--n", type=int, nargs="+", default=[1000, 10_000, 100_000])
     p.add_argument("--eta", type=float, nargs="+", default=[0.3, 0.5])
     p.add_argument("--seed", type=int, default=1)
@@ -164,7 +190,7 @@ def main(argv=None) -> int:
     which = set(args.which)
     if "all" in which:
         which = {"paper", "box", "cost"}
-    for name, fn in (("paper", _paper), ("box", _box), ("cost", _cost)):
+    for name, fn in (("paper", _paper), ("box", _box), ("cost", _cost), ("scaling", _scaling)):
         if name in which:
             for row in fn(args):
                 print(json.dumps(row), flush=True)

@@ -1,5 +1,6 @@
 """The `granular` command line: help, info, plot, scene, run, error handling."""
 
+import math
 import subprocess
 import sys
 
@@ -155,3 +156,20 @@ def test_console_entry_point_module():
     proc = subprocess.run([sys.executable, "-m", "granular.cli", "--help"], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 0 and "info" in proc.stdout
+
+
+def test_bench_scaling_prints_growth(capsys):
+    """The scaling benchmark prints one JSON line per N with the growth of the
+    per-collision cost and of log N, both 1 at the smallest N (not a timing
+    assertion: only the shape of the output)."""
+    import json
+
+    from granular import bench
+
+    assert bench.main(["scaling", "--n", "64", "216", "--eta", "0.3", "--box-warm", "1",
+                       "--box-collisions", "2", "--min-seconds", "0"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.strip()]
+    assert [r["n"] for r in rows] == [64, 216]
+    assert rows[0]["growth"] == 1.0 and rows[0]["log_n_growth"] == 1.0
+    assert rows[1]["log_n_growth"] == round(math.log(216) / math.log(64), 3)
+    assert all(r["ns_per_collision"] > 0 and r["collisions"] > 0 for r in rows)
