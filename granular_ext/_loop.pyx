@@ -337,6 +337,10 @@ cdef class Engine:
             last = child + 4
             if last > n:
                 last = n
+            if self.prefetch_next and 4 * last - 3 < n:
+                # the next level's four candidate groups, one line each
+                for c in range(child, last):
+                    prefetch(&self.H[4 * c + 1])
             kc = self.H[child].k
             for c in range(child + 1, last):
                 if self.H[c].k < kc:
@@ -1041,9 +1045,17 @@ cdef class Engine:
         if self.E[i].pt <= self.E[i].bt and self.E[i].pt <= self.E[i].ct:
             j = self.E[i].pj
             prefetch(&self.P[j])
+            prefetch(&self.m[i])
+            prefetch(&self.m[j])
+            prefetch(&self.sp[i])
+            prefetch(&self.sp[j])
             if self.use_nl:
                 prefetch(&self.nl[i * self.K])
                 prefetch(&self.nl[j * self.K])
+                prefetch(&self.X0[3 * i])
+                prefetch(&self.X0[3 * j])
+                prefetch(&self.nn[i])
+                prefetch(&self.nn[j])
             if self.ncoll[j] != self.E[i].pc:
                 self.n_stale += 1
                 j = self.E[i].pj2
