@@ -646,6 +646,14 @@ cdef class Engine:
                 if f != 0.0:
                     self.P[i].p[k] -= f * self.box[k]
 
+    cdef inline void _prefetch_row(self, int i) noexcept:
+        """Start loading i's neighbour list (its count and every line of its row)."""
+        cdef int off
+        prefetch(&self.nn[i])
+        for off in range(0, self.K, 16):
+            prefetch(&self.nl[i * self.K + off])
+        prefetch(&self.nl[i * self.K + self.K - 1])
+
     cdef inline void _add_entry(self, int i, int entry) noexcept:
         if self.nn[i] >= self.K:
             self._set_capacity(self.K + self.K // 2)
@@ -1028,6 +1036,8 @@ cdef class Engine:
             nxt = self.H[nxt].i
             prefetch(&self.E[nxt])
             prefetch(&self.P[nxt])
+            if self.use_nl:
+                self._prefetch_row(nxt)
         if T < self.t_now:
             T = self.t_now
         # collapse detection: runs of zero-time events
@@ -1045,17 +1055,20 @@ cdef class Engine:
         if self.E[i].pt <= self.E[i].bt and self.E[i].pt <= self.E[i].ct:
             j = self.E[i].pj
             prefetch(&self.P[j])
-            prefetch(&self.m[i])
-            prefetch(&self.m[j])
-            prefetch(&self.sp[i])
-            prefetch(&self.sp[j])
             if self.use_nl:
                 prefetch(&self.nl[i * self.K])
                 prefetch(&self.nl[j * self.K])
-                prefetch(&self.X0[3 * i])
-                prefetch(&self.X0[3 * j])
-                prefetch(&self.nn[i])
-                prefetch(&self.nn[j])
+            if self.prefetch_next:
+                # large scenes: everything the collision and both re-predictions read
+                prefetch(&self.m[i])
+                prefetch(&self.m[j])
+                prefetch(&self.sp[i])
+                prefetch(&self.sp[j])
+                if self.use_nl:
+                    self._prefetch_row(i)
+                    self._prefetch_row(j)
+                    prefetch(&self.X0[3 * i])
+                    prefetch(&self.X0[3 * j])
             if self.ncoll[j] != self.E[i].pc:
                 self.n_stale += 1
                 j = self.E[i].pj2
