@@ -1038,6 +1038,8 @@ cdef class Engine:
             prefetch(&self.P[nxt])
             if self.use_nl:
                 self._prefetch_row(nxt)
+            else:
+                prefetch(&self.cc[3 * nxt])
         if T < self.t_now:
             T = self.t_now
         # collapse detection: runs of zero-time events
@@ -1069,6 +1071,8 @@ cdef class Engine:
                     self._prefetch_row(j)
                     prefetch(&self.X0[3 * i])
                     prefetch(&self.X0[3 * j])
+                else:
+                    prefetch(&self.cc[3 * j])
             if self.ncoll[j] != self.E[i].pc:
                 self.n_stale += 1
                 j = self.E[i].pj2
