@@ -146,25 +146,50 @@ def _cost(args) -> list[dict]:
 
 
 def _scaling(args) -> list[dict]:
+    """Cost per collision against N.  All sizes are built and warmed first,
+    then timed in ``--repeats`` round-robin rounds, one segment per size per
+    round, and each size reports its cheapest segment (timeit's rule: noise on
+    a shared machine only slows a segment down; the rounds spread every size
+    over the same stretch of time) beside the mean."""
+    from .simulation import Simulation
+
     ns = sorted(args.n)
     for eta in args.eta:
-        first = None
+        sims = {}
         for n in ns:
-            per = args.box_collisions if n <= 10_000 else max(2.0, args.box_collisions / 10)
-            d = bench_scene(f"box_elastic_eta{eta}", box_scene(n, eta, seed=args.seed),
-                            warm_collisions=args.box_warm, collisions=per,
-                            min_seconds=args.min_seconds, packing_fraction=eta)
-            cost = d["cpu_seconds"] / d["collisions"]
-            if first is None:
-                first = (n, cost)
+            sims[n] = Simulation(box_scene(n, eta, seed=args.seed))
+            if args.box_warm:
+                sims[n].run(collisions_per_particle=args.box_warm)
+        stats = {n: {"costs": [], "cpu": 0.0, "coll": 0, "ev": 0} for n in ns}
+        for _ in range(max(1, args.repeats)):
+            for n in ns:
+                sim, st = sims[n], stats[n]
+                per = args.box_collisions if n <= 10_000 else max(2.0, args.box_collisions / 10)
+                c0, e0 = sim.counters["collisions"], sim.counters["events"]
+                t0 = time.thread_time()
+                sim.run(collisions_per_particle=per)
+                cpu = time.thread_time() - t0
+                c = sim.counters["collisions"] - c0
+                st["costs"].append(cpu / c)
+                st["cpu"] += cpu
+                st["coll"] += c
+                st["ev"] += sim.counters["events"] - e0
+        first = (ns[0], min(stats[ns[0]]["costs"]))
+        for n in ns:
+            st = stats[n]
+            best = min(st["costs"])
             row = {"scene": f"scaling_eta{eta}", "n": n, "packing_fraction": eta,
-                   "events": d["events"], "collisions": d["collisions"],
-                   "seconds": d["seconds"], "cpu_seconds": d["cpu_seconds"],
-                   "events_per_s": d["events_per_s"], "collisions_per_s": d["collisions_per_s"],
-                   "ns_per_collision": round(cost * 1e9, 1),
-                   "growth": round(cost / first[1], 3),
+                   "events": st["ev"], "collisions": st["coll"],
+                   "seconds": round(st["cpu"], 4), "cpu_seconds": round(st["cpu"], 4),
+                   "events_per_s": round(st["ev"] / st["cpu"], 1),
+                   "collisions_per_s": round(st["coll"] / st["cpu"], 1),
+                   "repeats": len(st["costs"]),
+                   "ns_per_collision": round(best * 1e9, 1),
+                   "ns_per_collision_mean": round(st["cpu"] / st["coll"] * 1e9, 1),
+                   "growth": round(best / first[1], 3),
                    "log_n_growth": round(math.log(n) / math.log(first[0]), 3)}
             print(json.dumps(row), flush=True)
+        del sims
     return []
 
 
@@ -181,6 +206,7 @@ def main(argv=None) -> int:
     p.add_argument("--box-warm", type=float, default=20.0)
     p.add_argument("--box-collisions", type=float, default=100.0)
     p.add_argument("--min-seconds", type=float, default=2.0)
+    p.add_argument("--repeats", type=int, default=5, help="timed segments per N (scaling)")
     p.add_argument("--quick", action="store_true", help="small sizes and short runs (smoke test)")
     args = p.parse_args(argv)
     if args.quick:

@@ -167,7 +167,7 @@ def test_bench_scaling_prints_growth(capsys):
     from granular import bench
 
     assert bench.main(["scaling", "--n", "64", "216", "--eta", "0.3", "--box-warm", "1",
-                       "--box-collisions", "2", "--min-seconds", "0"]) == 0
+                       "--box-collisions", "2", "--min-seconds", "0", "--repeats", "2"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.strip()]
     assert [r["n"] for r in rows] == [64, 216]
     assert rows[0]["growth"] == 1.0 and rows[0]["log_n_growth"] == 1.0
