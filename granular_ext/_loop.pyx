@@ -94,14 +94,51 @@ RING = 256
 PREFETCH_MIN_N = 8192
 
 
+HUGE_PAGE = 1 << 21
+
+
+def _advise_huge_pages(buf):
+    """Ask Linux to back ``buf`` with 2 MB pages (transparent huge pages in
+    "madvise" mode): big scenes then miss the TLB far less.  A no-op where
+    madvise is unavailable."""
+    global _madvise
+    if _madvise is None:
+        try:
+            import ctypes
+            import sys
+            _madvise = ctypes.CDLL(None).madvise if sys.platform.startswith("linux") else False
+        except (OSError, AttributeError):
+            _madvise = False
+    if not _madvise:
+        return
+    import ctypes
+    start = buf.ctypes.data
+    lo = (start + 4095) & ~4095
+    hi = (start + buf.nbytes) & ~4095
+    if hi > lo:
+        _madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), 14)   # MADV_HUGEPAGE
+
+
+_madvise = None
+
+
 def _aligned(shape, dtype, fill=0, int lead=0):
     """An array whose element ``lead`` starts on a 64-byte cache line (a view
-    into a slightly larger buffer): hot records never straddle two lines."""
+    into a slightly larger buffer): hot records never straddle two lines.
+    Arrays of 512 kB or more start on a 2 MB boundary and ask for huge pages
+    before their memory is first touched."""
     dtype = np.dtype(dtype)
     n = int(np.prod(shape))
-    buf = np.zeros((n + lead) * dtype.itemsize + 128, dtype=np.uint8)
-    off = (-(buf.ctypes.data + lead * dtype.itemsize)) % 64
-    arr = buf[off:off + (n + lead) * dtype.itemsize].view(dtype)
+    nbytes = (n + lead) * dtype.itemsize
+    if nbytes >= HUGE_PAGE // 4:
+        align = HUGE_PAGE
+        buf = np.empty(-(-nbytes // HUGE_PAGE) * HUGE_PAGE + HUGE_PAGE, dtype=np.uint8)
+        _advise_huge_pages(buf)
+    else:
+        align = 64
+        buf = np.empty(nbytes + align, dtype=np.uint8)
+    off = (-(buf.ctypes.data + lead * dtype.itemsize)) % align
+    arr = buf[off:off + nbytes].view(dtype)
     arr[...] = fill
     return arr[lead:].reshape(shape)
 
@@ -187,9 +224,7 @@ cdef class Engine:
         cdef int i, k
         # particle records (64 bytes each) aligned to cache lines
         nrec = len(radii)
-        buf = np.zeros(nrec * 8 + 8, dtype=np.float64)
-        off = ((-buf.ctypes.data) % 64) // 8
-        P = buf[off:off + nrec * 8].reshape(nrec, 8)
+        P = _aligned((nrec, 8), np.float64)
         P[:, 0:3] = positions
         P[:, 3:6] = velocities
         P[:, 7] = radii
