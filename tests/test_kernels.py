@@ -385,7 +385,8 @@ def plane_gap(x, v, g, p, nrm, r, t):
 
     def gap(ts):
         dt = (ts - t)[:, None]
-        pos = x + v * dt + 0.5 * np.asarray(g) * dt * dt
+        with np.errstate(over="ignore"):     # far samples of an escaping flight: +-inf is fine
+            pos = x + v * dt + 0.5 * np.asarray(g) * dt * dt
         return (pos - p) @ nrm - r
     return gap
 
