@@ -123,8 +123,10 @@ _madvise = None
 
 
 def _aligned(shape, dtype, fill=0, int lead=0):
-    """An array whose element ``lead`` starts on a 64-byte cache line (a view
-    into a slightly larger buffer): hot records never straddle two lines.
+    """An array of ``shape`` preceded by ``lead`` padding elements, the first
+    padding element (element 0 when lead = 0) starting a 64-byte cache line
+    (a view into a slightly larger buffer): hot records never straddle two
+    lines.
     Arrays of 512 kB or more start on a 2 MB boundary and ask for huge pages
     before their memory is first touched."""
     dtype = np.dtype(dtype)
@@ -137,7 +139,7 @@ def _aligned(shape, dtype, fill=0, int lead=0):
     else:
         align = 64
         buf = np.empty(nbytes + align, dtype=np.uint8)
-    off = (-(buf.ctypes.data + lead * dtype.itemsize)) % align
+    off = (-buf.ctypes.data) % align
     arr = buf[off:off + nbytes].view(dtype)
     arr[...] = fill
     return arr[lead:].reshape(shape)
@@ -265,8 +267,8 @@ cdef class Engine:
         for name in ("pj", "pj2", "bk", "cd"):
             self._E[name] = -1
         self.E = <Ev*>cnp.PyArray_DATA(self._E)
-        # three entries of padding in front: the 4 children 4p+1..4p+4 of any
-        # node p then share one cache line
+        # three entries of padding in front: H[1] starts a cache line, so the 4
+        # children 4p+1..4p+4 of any node p share one line
         self._H = _aligned(self.N, HEAP_DTYPE, lead=3)
         self._H["k"] = INFINITY
         self._H["i"] = np.arange(self.N, dtype=np.int32)

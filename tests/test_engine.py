@@ -186,6 +186,35 @@ def test_same_scene_same_seed_identical(scene):
     assert not np.array_equal(a.positions, d.positions)
 
 
+@pytest.mark.parametrize("neighbour_list", [False, True], ids=["cells", "lists"])
+def test_large_scene_prefetch_path_changes_nothing(neighbour_list):
+    """The prefetches of large scenes (N >= 8192: the next event's records,
+    the heap's next level, whole list rows, cell coordinates) only move data:
+    switched on for a small box, the run is bit-identical, and the heap stays
+    consistent."""
+    scene = elastic_box(n=400, seed=4)
+    plain = granular.Simulation(scene, neighbour_list=neighbour_list)
+    fetch = granular.Simulation(scene, neighbour_list=neighbour_list)
+    assert not plain._engine.prefetch_next
+    fetch._engine.prefetch_next = True
+    plain.run(events=40_000)
+    fetch.run(events=40_000)
+    _assert_identical(plain, fetch)
+    assert fetch._engine.check_heap()
+
+
+def test_hot_arrays_are_cache_line_and_huge_page_aligned():
+    from granular_ext._loop import _aligned
+
+    small = _aligned(1000, np.float64, fill=1.5)
+    assert small.ctypes.data % 64 == 0 and small.shape == (1000,) and np.all(small == 1.5)
+    heap = _aligned(100, np.dtype([("k", "f8"), ("i", "i4"), ("pad", "i4")]), lead=3)
+    assert (heap.ctypes.data + 16) % 64 == 0              # H[1]: children 4p+1..4p+4 share a line
+    assert heap.shape == (100,)
+    big = _aligned((200_000, 8), np.float64, fill=-1.0)
+    assert big.ctypes.data % (1 << 21) == 0 and big.shape == (200_000, 8) and np.all(big == -1.0)
+
+
 def attrs_evolve_seed(initial, seed):
     import attrs
 
