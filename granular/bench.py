@@ -160,14 +160,14 @@ def _scaling(args) -> list[dict]:
             sims[n] = Simulation(box_scene(n, eta, seed=args.seed))
             if args.box_warm:
                 sims[n].run(collisions_per_particle=args.box_warm)
-        stats = {n: {"costs": [], "cpu": 0.0, "coll": 0, "ev": 0} for n in ns}
+        stats = {n: {"costs": [], "cpu": 0.0, "wall": 0.0, "coll": 0, "ev": 0} for n in ns}
         for _ in range(max(1, args.repeats)):
             for n in ns:
                 sim, st = sims[n], stats[n]
                 per = args.box_collisions if n <= 10_000 else max(2.0, args.box_collisions / 10)
                 c0, e0 = sim.counters["collisions"], sim.counters["events"]
                 t0 = time.thread_time()
-                sim.run(collisions_per_particle=per)
+                st["wall"] += sim.run(collisions_per_particle=per).wall_seconds
                 cpu = time.thread_time() - t0
                 c = sim.counters["collisions"] - c0
                 st["costs"].append(cpu / c)
@@ -180,9 +180,9 @@ def _scaling(args) -> list[dict]:
             best = min(st["costs"])
             row = {"scene": f"scaling_eta{eta}", "n": n, "packing_fraction": eta,
                    "events": st["ev"], "collisions": st["coll"],
-                   "seconds": round(st["cpu"], 4), "cpu_seconds": round(st["cpu"], 4),
-                   "events_per_s": round(st["ev"] / st["cpu"], 1),
-                   "collisions_per_s": round(st["coll"] / st["cpu"], 1),
+                   "seconds": round(st["wall"], 4), "cpu_seconds": round(st["cpu"], 4),
+                   "events_per_s": round(st["ev"] / st["wall"], 1),
+                   "collisions_per_s": round(st["coll"] / st["wall"], 1),
                    "repeats": len(st["costs"]),
                    "ns_per_collision": round(best * 1e9, 1),
                    "ns_per_collision_mean": round(st["cpu"] / st["coll"] * 1e9, 1),

@@ -23,6 +23,8 @@ Design (see docs/theory.rst):
   wall and base impacts; every impact is booked in the energy ledger.
 """
 
+import ctypes
+
 import numpy as np
 cimport numpy as cnp
 from cpython.ref cimport PyObject
@@ -97,29 +99,32 @@ PREFETCH_MIN_N = 8192
 HUGE_PAGE = 1 << 21
 
 
+def _find_madvise():
+    """libc's madvise on Linux, else None."""
+    import sys
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None).madvise
+    except (OSError, AttributeError):
+        return None
+
+
+_madvise = _find_madvise()
+MADV_HUGEPAGE = 14
+
+
 def _advise_huge_pages(buf):
     """Ask Linux to back ``buf`` with 2 MB pages (transparent huge pages in
     "madvise" mode): big scenes then miss the TLB far less.  A no-op where
     madvise is unavailable."""
-    global _madvise
     if _madvise is None:
-        try:
-            import ctypes
-            import sys
-            _madvise = ctypes.CDLL(None).madvise if sys.platform.startswith("linux") else False
-        except (OSError, AttributeError):
-            _madvise = False
-    if not _madvise:
         return
-    import ctypes
     start = buf.ctypes.data
     lo = (start + 4095) & ~4095
     hi = (start + buf.nbytes) & ~4095
     if hi > lo:
-        _madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), 14)   # MADV_HUGEPAGE
-
-
-_madvise = None
+        _madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), MADV_HUGEPAGE)
 
 
 def _aligned(shape, dtype, fill=0, int lead=0):
@@ -344,6 +349,12 @@ cdef class Engine:
         self.reorder()
 
     # ------------------------------------------------------------------ heap
+    cdef inline void _place(self, int pos, double key, int item) noexcept:
+        """Put ``item`` with ``key`` at heap position ``pos`` and index it."""
+        self.H[pos].k = key
+        self.H[pos].i = item
+        self.hp[item] = pos
+
     cdef inline void _sift_up(self, int pos) noexcept:
         cdef double key = self.H[pos].k
         cdef int item = self.H[pos].i
@@ -352,13 +363,9 @@ cdef class Engine:
             parent = (pos - 1) >> 2
             if self.H[parent].k <= key:
                 break
-            self.H[pos].k = self.H[parent].k
-            self.H[pos].i = self.H[parent].i
-            self.hp[self.H[pos].i] = pos
+            self._place(pos, self.H[parent].k, self.H[parent].i)
             pos = parent
-        self.H[pos].k = key
-        self.H[pos].i = item
-        self.hp[item] = pos
+        self._place(pos, key, item)
 
     cdef inline void _sift_down(self, int pos) noexcept:
         cdef double key = self.H[pos].k
@@ -385,13 +392,9 @@ cdef class Engine:
                     child = c
             if kc >= key:
                 break
-            self.H[pos].k = self.H[child].k
-            self.H[pos].i = self.H[child].i
-            self.hp[self.H[pos].i] = pos
+            self._place(pos, kc, self.H[child].i)
             pos = child
-        self.H[pos].k = key
-        self.H[pos].i = item
-        self.hp[item] = pos
+        self._place(pos, key, item)
 
     cdef inline void _schedule(self, int i) noexcept:
         cdef double key = self.E[i].pt
@@ -1094,9 +1097,6 @@ cdef class Engine:
         if self.E[i].pt <= self.E[i].bt and self.E[i].pt <= self.E[i].ct:
             j = self.E[i].pj
             prefetch(&self.P[j])
-            if self.use_nl:
-                prefetch(&self.nl[i * self.K])
-                prefetch(&self.nl[j * self.K])
             if self.prefetch_next:
                 # large scenes: everything the collision and both re-predictions read
                 prefetch(&self.m[i])
@@ -1110,6 +1110,9 @@ cdef class Engine:
                     prefetch(&self.X0[3 * j])
                 else:
                     prefetch(&self.cc[3 * j])
+            elif self.use_nl:
+                prefetch(&self.nl[i * self.K])      # the first line of both lists
+                prefetch(&self.nl[j * self.K])
             if self.ncoll[j] != self.E[i].pc:
                 self.n_stale += 1
                 j = self.E[i].pj2
