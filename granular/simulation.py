@@ -130,12 +130,16 @@ class Simulation:
     """
 
     def __init__(self, scene: Scene, *, neighbour_list="auto", _state: dict | None = None):
-        from granular_ext._loop import Engine
+        from granular_ext._loop import MAX_PARTICLES, Engine
 
         from .rules import ConstantRestitution, overrides_in_python
 
         if not isinstance(scene, Scene):
             raise ValidationError("scene", type(scene).__name__, "a granular.Scene")
+        if scene.n_particles > MAX_PARTICLES:
+            raise ValidationError("species.count", scene.n_particles,
+                                  f"at most {MAX_PARTICLES} particles in all (the event loop "
+                                  "packs a particle index and an image code in 32 bits)")
         self.scene = scene
         if _state is not None:
             P = np.asarray(_state["P"])

@@ -87,13 +87,27 @@ cdef enum:
     EV_BOUNDARY = 1
     EV_CELL = 2
 
-STATUS_OK = 0
-STATUS_ZERO_TIME = 1
-STATUS_RATE = 2
-RING = 256
+# C constants (the hot loop must not touch Python objects), with Python aliases
+cdef enum:
+    ST_OK = 0
+    ST_ZERO_TIME = 1
+    ST_RATE = 2
+    RING_SIZE = 256
+
+STATUS_OK = ST_OK
+STATUS_ZERO_TIME = ST_ZERO_TIME
+STATUS_RATE = ST_RATE
+RING = RING_SIZE
 # from this many particles on, the records no longer fit in a core's L2 cache
 # (about 300 bytes each) and the loop prefetches the next event's records
 PREFETCH_MIN_N = 8192
+# a neighbour-list (or candidate) entry packs the partner j and the code 0..26
+# of its periodic image: (j << NL_SHIFT) | code, decoded by a shift and a mask
+cdef enum:
+    NL_SHIFT = 5
+    NL_MASK = 31
+NL_ENCODING = "shift5"
+MAX_PARTICLES = (1 << (31 - NL_SHIFT)) - 1
 
 
 HUGE_PAGE = 1 << 21
@@ -207,7 +221,7 @@ cdef class Engine:
     cdef readonly double shell
     cdef readonly int K
     cdef object _nl, _nn, _X0
-    cdef int* nl          # entries j * 27 + image-shift code
+    cdef int* nl          # entries (j << NL_SHIFT) | image-shift code
     cdef int* nn
     cdef double* X0
     cdef double shv[27][3]
@@ -313,7 +327,7 @@ cdef class Engine:
         self.last_T = -INFINITY
         self.zero_run = 0
         self.ring_pos = 0
-        for i in range(RING):
+        for i in range(RING_SIZE):
             self.ring[i] = -1
         self.shell = shell
         self.use_nl = shell > 0.0
@@ -584,8 +598,7 @@ cdef class Engine:
         """Earliest two pair collisions of i with the particles of the given
         cells: gather the candidates (with their image codes), then evaluate
         them in blocks (see _candidates)."""
-        cdef int J[64]
-        cdef int E[64]
+        cdef int L[64]
         cdef int j, code, m = 0
         cdef CellWalk cw
         self._walk_start(&cw, ix, sx, nx, iy, sy, ny, iz, sz, nz)
@@ -595,14 +608,13 @@ cdef class Engine:
                 break
             if j != i:
                 prefetch(&self.P[j])
-                J[m] = j
-                E[m] = code
+                L[m] = (j << NL_SHIFT) | code
                 m += 1
                 if m == 64:
-                    self._candidates(i, J, E, m, best, partner, best2, partner2)
+                    self._candidates(i, L, m, best, partner, best2, partner2)
                     m = 0
         if m:
-            self._candidates(i, J, E, m, best, partner, best2, partner2)
+            self._candidates(i, L, m, best, partner, best2, partner2)
 
     cdef int _predict_boundaries(self, int i) except -1:
         cdef Particle* q = &self.P[i]
@@ -729,14 +741,14 @@ cdef class Engine:
                 dz = Xi[2] - Xj[2] - self.shv[code][2]
                 reach = ri + self.P[j].r + self.shell
                 if dx * dx + dy * dy + dz * dz < reach * reach:
-                    self._add_entry(i, j * 27 + code)
-                    self._add_entry(j, i * 27 + (26 - code))
+                    self._add_entry(i, (j << NL_SHIFT) | code)
+                    self._add_entry(j, (i << NL_SHIFT) | (26 - code))
 
     cdef void _remove_entry(self, int j, int i) noexcept:
         cdef int k, n = self.nn[j]
         cdef int* row = &self.nl[j * self.K]
         for k in range(n):
-            if row[k] // 27 == i:
+            if row[k] >> NL_SHIFT == i:
                 row[k] = row[n - 1]
                 self.nn[j] = n - 1
                 return
@@ -747,7 +759,7 @@ cdef class Engine:
         self._advance(i, T)
         self._wrap(i)
         for k in range(self.nn[i]):
-            self._remove_entry(self.nl[i * self.K + k] // 27, i)
+            self._remove_entry(self.nl[i * self.K + k] >> NL_SHIFT, i)
         self.nn[i] = 0
         self._unlink(i)
         for k in range(3):
@@ -760,96 +772,118 @@ cdef class Engine:
 
     cdef void _scan_list(self, int i, double* best, int* partner, double* best2,
                          int* partner2) noexcept:
-        """Earliest two pair collisions of i with its listed neighbours."""
+        """Earliest two pair collisions of i with its listed neighbours: the
+        list row is evaluated in place, 64 entries at a time."""
         cdef int* row = &self.nl[i * self.K]
-        cdef int n = self.nn[i], k, e, j, m, start = 0
-        cdef int J[64]
-        cdef int E[64]
+        cdef int n = self.nn[i], k, m, start = 0
+        if self.prefetch_next:
+            # large scenes: start loading every candidate's record first
+            for k in range(n):
+                prefetch(&self.P[row[k] >> NL_SHIFT])
         while start < n:
             m = n - start
             if m > 64:
                 m = 64
-            for k in range(m):
-                e = row[start + k]
-                j = e // 27
-                prefetch(&self.P[j])     # the candidates' records load in parallel
-                J[k] = j
-                E[k] = e - 27 * j
-            self._candidates(i, J, E, m, best, partner, best2, partner2)
+            self._candidates(i, row + start, m, best, partner, best2, partner2)
             start += m
 
-    cdef void _candidates(self, int i, int* J, int* E, int m, double* best, int* partner,
+    cdef void _candidates(self, int i, const int* L, int m, double* best, int* partner,
                           double* best2, int* partner2) noexcept:
-        """Fold candidates J[k] (periodic image code E[k]) into the two earliest
-        pair collisions of i.
+        """Fold the candidates L[k] = (j << NL_SHIFT) | periodic image code
+        (at most 64) into the two earliest pair collisions of i.
 
-        Two passes: a branch-free pass computes the gap and approach terms of
-        every candidate (independent loads the CPU can overlap), the second
-        solves the root only for approaching pairs that can beat the second
-        earliest time found so far (tau >= c / (-2 b) since sqrt(b^2 - a c) <= -b)."""
+        One branch-free pass computes the gap and approach terms of every
+        candidate (independent loads the CPU can overlap) and keeps, without
+        branching, those approaching and touching or close enough to beat the
+        second earliest time found so far (tau >= c / (-2 b), since
+        sqrt(b^2 - a c) <= -b).  The root is solved only for those."""
         cdef Particle* P = self.P
         cdef Particle* a = &P[i]
         cdef Particle* b
-        cdef int k, e, pbest = partner[0], p2 = partner2[0]
+        cdef int k, e, j, q, cnt = 0, pbest = partner[0], p2 = partner2[0]
         cdef double T = a.t, tb = best[0], tb2 = best2[0], tc, dt, sig, disc
-        cdef double dx, dy, dz, dvx, dvy, dvz
+        cdef double dx, dy, dz, dvx, dvy, dvz, bk, ck, ak
         cdef double ax = a.p[0], ay = a.p[1], az = a.p[2]
         cdef double avx = a.v[0], avy = a.v[1], avz = a.v[2], ar = a.r
         cdef double gx = self.g[0], gy = self.g[1], gz = self.g[2]
-        cdef bint has_g = self.has_g
+        # for bk < 0, bk H2 = -2 bk H >= 0, so ck <= bk H2 keeps every candidate with
+        # (ck <= 0) | (ck < -2 bk H) (and ck = -2 bk H > 0, which the root pass rejects)
+        cdef double H2 = -2.0 * (tb2 - T)
         cdef double B[64]
         cdef double C[64]
-        cdef double A[64]
-        for k in range(m):
-            b = &P[J[k]]
-            e = E[k]
-            dt = T - b.t
-            if has_g:
+        cdef int S[64]
+        # (two copies of the pass: a scene without gravity pays nothing for it)
+        if self.has_g:
+            for k in range(m):
+                e = L[k]
+                b = &P[e >> NL_SHIFT]
+                e = e & NL_MASK
+                dt = T - b.t
                 dx = ax - self.shv[e][0] - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
                 dy = ay - self.shv[e][1] - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
                 dz = az - self.shv[e][2] - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
                 dvx = avx - (b.v[0] + gx * dt)
                 dvy = avy - (b.v[1] + gy * dt)
                 dvz = avz - (b.v[2] + gz * dt)
-            else:
+                sig = ar + b.r
+                bk = dx * dvx + dy * dvy + dz * dvz
+                ck = dx * dx + dy * dy + dz * dz - sig * sig
+                B[cnt] = bk
+                C[cnt] = ck
+                S[cnt] = k
+                cnt += (bk < 0.0) & (ck <= bk * H2)
+        else:
+            for k in range(m):
+                e = L[k]
+                b = &P[e >> NL_SHIFT]
+                e = e & NL_MASK
+                dt = T - b.t
                 dx = ax - self.shv[e][0] - (b.p[0] + b.v[0] * dt)
                 dy = ay - self.shv[e][1] - (b.p[1] + b.v[1] * dt)
                 dz = az - self.shv[e][2] - (b.p[2] + b.v[2] * dt)
                 dvx = avx - b.v[0]
                 dvy = avy - b.v[1]
                 dvz = avz - b.v[2]
-            sig = ar + b.r
-            B[k] = dx * dvx + dy * dvy + dz * dvz
-            C[k] = dx * dx + dy * dy + dz * dz - sig * sig
-            A[k] = dvx * dvx + dvy * dvy + dvz * dvz
-        # branch-free compaction of the candidates that may beat the current
-        # second earliest time: approaching, and touching or close enough
-        cdef int Sv[64]
-        cdef int cnt = 0, q
-        cdef double H = tb2 - T
-        for k in range(m):
-            Sv[cnt] = k
-            cnt += (B[k] < 0.0) & ((C[k] <= 0.0) | (C[k] < -2.0 * B[k] * H))
+                sig = ar + b.r
+                bk = dx * dvx + dy * dvy + dz * dvz
+                ck = dx * dx + dy * dy + dz * dz - sig * sig
+                B[cnt] = bk
+                C[cnt] = ck
+                S[cnt] = k
+                cnt += (bk < 0.0) & (ck <= bk * H2)
         for q in range(cnt):
-            k = Sv[q]
-            if C[k] <= 0.0:
+            j = L[S[q]] >> NL_SHIFT
+            bk = B[q]
+            ck = C[q]
+            if ck <= 0.0:
                 tc = T                 # touching or overlapping by rounding, approaching
             else:
-                if C[k] >= -2.0 * B[k] * (tb2 - T):
+                if ck >= -2.0 * bk * (tb2 - T):
                     continue           # certainly not among the two earliest
-                disc = B[k] * B[k] - A[k] * C[k]
+                b = &P[j]
+                dt = T - b.t
+                if self.has_g:
+                    dvx = avx - (b.v[0] + gx * dt)
+                    dvy = avy - (b.v[1] + gy * dt)
+                    dvz = avz - (b.v[2] + gz * dt)
+                else:
+                    dvx = avx - b.v[0]
+                    dvy = avy - b.v[1]
+                    dvz = avz - b.v[2]
+                ak = dvx * dvx + dvy * dvy + dvz * dvz
+                disc = bk * bk - ak * ck
                 if disc <= 0.0:
                     continue           # a miss (or a graze within rounding)
-                tc = T + C[k] / (-B[k] + sqrt(disc))
+                tc = T + ck / (-bk + sqrt(disc))
             if tc < tb2:
                 if tc < tb:
                     tb2 = tb
                     p2 = pbest
                     tb = tc
-                    pbest = J[k]
+                    pbest = j
                 else:
                     tb2 = tc
-                    p2 = J[k]
+                    p2 = j
         best[0] = tb
         partner[0] = pbest
         best2[0] = tb2
@@ -1086,14 +1120,14 @@ cdef class Engine:
         if T == self.last_T:
             self.zero_run += 1
             if self.zero_run > self.zero_run_limit:
-                return STATUS_ZERO_TIME
+                return ST_ZERO_TIME
         else:
             self.zero_run = 0
         self.last_T = T
         self.t_now = T
         self.n_events += 1
         self.ring[self.ring_pos] = self.perm[i]
-        self.ring_pos = (self.ring_pos + 1) & (RING - 1)
+        self.ring_pos = (self.ring_pos + 1) & (RING_SIZE - 1)
         if self.E[i].pt <= self.E[i].bt and self.E[i].pt <= self.E[i].ct:
             j = self.E[i].pj
             prefetch(&self.P[j])
@@ -1140,7 +1174,7 @@ cdef class Engine:
             self._rebuild(i, T)
         else:
             self._cross_cell(i, T)
-        return STATUS_OK
+        return ST_OK
 
     def run(self, int64_t max_events=-1, double t_end=INFINITY, int64_t max_collisions=-1):
         """Process events until max_events more events, simulated time t_end,
@@ -1151,12 +1185,12 @@ cdef class Engine:
         cdef int64_t c0 = 2 * self.n_pair + self.n_wall + self.n_base
         cdef int64_t ev_limit = e0 + max_events if max_events >= 0 else -1
         cdef int64_t c_limit = c0 + max_collisions if max_collisions >= 0 else -1
-        cdef int status = STATUS_OK
+        cdef int status = ST_OK
         cdef double span, rate
         if self.N == 0:
             if t_end != INFINITY:
                 self.t_now = t_end
-            return STATUS_OK, 0
+            return ST_OK, 0
         while True:
             if ev_limit >= 0 and self.n_events >= ev_limit:
                 break
@@ -1168,7 +1202,7 @@ cdef class Engine:
             if self.H[0].k == INFINITY:
                 break
             status = self._step()
-            if status != STATUS_OK:
+            if status != ST_OK:
                 break
             if self.n_events >= self.next_reorder:
                 self.reorder()
@@ -1177,7 +1211,7 @@ cdef class Engine:
                 span = self.t_now - self.win_start_time
                 rate = (self.n_events - self.win_start_events) / span if span > 0 else INFINITY
                 if self.rate_ref > 0.0 and rate > self.rate_factor * self.rate_ref:
-                    status = STATUS_RATE
+                    status = ST_RATE
                     break
                 if self.rate_ref == 0.0 or rate < self.rate_ref:
                     self.rate_ref = rate
@@ -1229,7 +1263,7 @@ cdef class Engine:
 
     def recent_particles(self):
         """Particles of the last (up to 256) events, oldest first."""
-        out = [self.ring[(self.ring_pos + k) & (RING - 1)] for k in range(RING)]
+        out = [self.ring[(self.ring_pos + k) & (RING_SIZE - 1)] for k in range(RING_SIZE)]
         return [p for p in out if p >= 0]
 
     def particle_collision_counts(self):
@@ -1268,7 +1302,7 @@ cdef class Engine:
             L = self._nl.reshape(N, self.K)
             L[...] = L[order]
             m = L >= 0
-            L[m] = old2new[L[m] // 27] * 27 + L[m] % 27
+            L[m] = (old2new[L[m] >> NL_SHIFT] << NL_SHIFT) | (L[m] & NL_MASK)
         self._head[...] = -1
         for i in range(N):
             self._link(i)
@@ -1289,7 +1323,8 @@ cdef class Engine:
                                     self.n_bstab, self.n_graze, self.zero_run,
                                     self.win_start_events, self.ring_pos, self.next_reorder,
                                     self.reorder_every, self.n_nlist], dtype=np.int64)
-        st["ring"] = np.array([self.ring[k] for k in range(RING)], dtype=np.int32)
+        st["ring"] = np.array([self.ring[k] for k in range(RING_SIZE)], dtype=np.int32)
+        st["nl_shift"] = np.array(NL_SHIFT, dtype=np.int32)
         return st
 
     def set_state(self, st):
@@ -1298,6 +1333,9 @@ cdef class Engine:
             self._set_capacity(np.asarray(st["nl"]).shape[0] // self.N)
         for name, dst in self._arrays().items():
             src = np.asarray(st[name])
+            if name == "nl" and "nl_shift" not in st and src.size:
+                # states written before the shift encoding: entries j * 27 + code
+                src = np.where(src >= 0, ((src // 27) << NL_SHIFT) | (src % 27), src).astype(src.dtype)
             if src.shape != dst.shape or src.dtype != dst.dtype:
                 raise ValueError(f"state array {name!r} has shape {src.shape} / {src.dtype}, "
                                  f"expected {dst.shape} / {dst.dtype}")
@@ -1309,7 +1347,7 @@ cdef class Engine:
          self.win_start_events, ring_pos, self.next_reorder,
          self.reorder_every, self.n_nlist) = (int(x) for x in st["scalars_i"])
         self.ring_pos = ring_pos
-        for k in range(RING):
+        for k in range(RING_SIZE):
             self.ring[k] = int(st["ring"][k])
 
     def check_heap(self):
