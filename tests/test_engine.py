@@ -255,6 +255,24 @@ def test_checkpoint_with_stateful_rule_and_time_limits():
     _assert_identical(a, b)
 
 
+def test_checkpoint_from_before_the_shift_encoding_still_loads():
+    """States written before neighbour-list entries were packed as
+    (j << 5) | code held j * 27 + code and no "nl_shift": they are converted."""
+    scene = elastic_box(n=300)
+    a = granular.Simulation(scene, neighbour_list=True)
+    a.run(events=3000)
+    state = copy.deepcopy(a.get_state())
+    assert int(state.pop("nl_shift")) == 5
+    nl = state["nl"]
+    legacy = np.where(nl >= 0, (nl >> 5) * 27 + (nl & 31), nl).astype(nl.dtype)
+    assert not np.array_equal(legacy, nl)
+    state["nl"] = legacy
+    b = granular.Simulation.from_state(scene, state)
+    a.run(events=5000)
+    b.run(events=5000)
+    _assert_identical(a, b)
+
+
 def test_checkpoint_survives_npz_round_trip(tmp_path):
     scene = paper_scene(n1=100, n2=50)
     a = granular.Simulation(scene)
