@@ -42,6 +42,18 @@ cnp.import_array()
 cdef extern from *:
     void prefetch "__builtin_prefetch" (const void* addr) noexcept nogil
 
+# index (0..3) of the smallest of four keys, the first one on ties, as a
+# tournament of selects the compiler can turn into conditional moves
+cdef extern from *:
+    """
+    static inline int granular_argmin4(double k0, double k1, double k2, double k3) {
+        int a = k1 < k0, b = k3 < k2;
+        double ka = a ? k1 : k0, kb = b ? k3 : k2;
+        return kb < ka ? 2 + b : a;
+    }
+    """
+    int argmin4 "granular_argmin4" (double k0, double k1, double k2, double k3) noexcept nogil
+
 cdef struct Particle:
     double p[3]     # position at local time t
     double v[3]     # velocity at local time t
@@ -399,11 +411,17 @@ cdef class Engine:
                 # the next level's four candidate groups, one line each
                 for c in range(child, last):
                     prefetch(&self.H[4 * c + 1])
-            kc = self.H[child].k
-            for c in range(child + 1, last):
-                if self.H[c].k < kc:
-                    kc = self.H[c].k
-                    child = c
+            if last - child == 4:
+                # the earliest of four, first index on ties, without branches
+                child += argmin4(self.H[child].k, self.H[child + 1].k,
+                                 self.H[child + 2].k, self.H[child + 3].k)
+                kc = self.H[child].k
+            else:
+                kc = self.H[child].k
+                for c in range(child + 1, last):
+                    if self.H[c].k < kc:
+                        kc = self.H[c].k
+                        child = c
             if kc >= key:
                 break
             self._place(pos, kc, self.H[child].i)
@@ -649,7 +667,8 @@ cdef class Engine:
         cdef int nx, ny, nz, partner = -1, partner2 = -1
         cdef double best = INFINITY, best2 = INFINITY
         self._advance(i, self.t_now)
-        self._predict_boundaries(i)
+        if self.n_bounds:
+            self._predict_boundaries(i)     # (without boundaries bt stays infinite)
         # Pair candidates later than an event that triggers a full
         # re-prediction anyway cannot matter: start the search there (it skips
         # most roots).  That is the boundary contact, and in neighbour-list
