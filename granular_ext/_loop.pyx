@@ -577,17 +577,24 @@ cdef class Engine:
         so that their loads are independent (memory-level parallelism)."""
         cdef int u, w, z, j, cz, cy, base_z, base_y
         cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1]
+        cdef int ex[3]
+        cdef int ey[3]
+        # each axis's part of the image code (0, 1, 2 for a shift -, 0, +), once
+        for u in range(nx):
+            ex[u] = (1 if sx[u] > 0 else (-1 if sx[u] < 0 else 0)) + 1
+        for w in range(ny):
+            ey[w] = 3 * ((1 if sy[w] > 0 else (-1 if sy[w] < 0 else 0)) + 1)
         cw.nact = 0
         for z in range(nz):
             base_z = n01 * iz[z]
             cz = 9 * ((1 if sz[z] > 0 else (-1 if sz[z] < 0 else 0)) + 1)
             for w in range(ny):
                 base_y = base_z + n0 * iy[w]
-                cy = cz + 3 * ((1 if sy[w] > 0 else (-1 if sy[w] < 0 else 0)) + 1)
+                cy = cz + ey[w]
                 for u in range(nx):
                     j = self.head[base_y + ix[u]]
                     cw.C[cw.nact] = j
-                    cw.CE[cw.nact] = cy + (1 if sx[u] > 0 else (-1 if sx[u] < 0 else 0)) + 1
+                    cw.CE[cw.nact] = cy + ex[u]
                     cw.nact += (j >= 0)
         cw.q = 0
         cw.k2 = 0
@@ -857,12 +864,15 @@ cdef class Engine:
                 b = &P[e >> NL_SHIFT]
                 e = e & NL_MASK
                 dt = T - b.t
-                dx = ax - self.shv[e][0] - (b.p[0] + b.v[0] * dt)
-                dy = ay - self.shv[e][1] - (b.p[1] + b.v[1] * dt)
-                dz = az - self.shv[e][2] - (b.p[2] + b.v[2] * dt)
-                dvx = avx - b.v[0]
-                dvy = avy - b.v[1]
-                dvz = avz - b.v[2]
+                # the separation and relative velocity negated (b - a: exactly
+                # -(a - b) in IEEE arithmetic, and their products unchanged),
+                # which saves the register copies of a's coordinates
+                dx = (b.p[0] + b.v[0] * dt) - (ax - self.shv[e][0])
+                dy = (b.p[1] + b.v[1] * dt) - (ay - self.shv[e][1])
+                dz = (b.p[2] + b.v[2] * dt) - (az - self.shv[e][2])
+                dvx = b.v[0] - avx
+                dvy = b.v[1] - avy
+                dvz = b.v[2] - avz
                 sig = ar + b.r
                 bk = dx * dvx + dy * dvy + dz * dvz
                 ck = dx * dx + dy * dy + dz * dz - sig * sig
