@@ -29,7 +29,7 @@ import numpy as np
 cimport numpy as cnp
 from cpython.ref cimport PyObject
 from libc.math cimport sqrt, floor, fabs, INFINITY
-from libc.stdint cimport int64_t
+from libc.stdint cimport int64_t, uint64_t
 
 from granular_ext._kinematics cimport first_contact
 from granular_ext._boundaries cimport (Boundary, py_predict, py_contact, KIND_PAIR,
@@ -174,6 +174,17 @@ def _aligned(shape, dtype, fill=0, int lead=0):
     arr = buf[off:off + nbytes].view(dtype)
     arr[...] = fill
     return arr[lead:].reshape(shape)
+
+
+cdef inline uint64_t _spread3(uint64_t x) noexcept nogil:
+    """The low 21 bits of x spread to every third bit (bit b to bit 3 b)."""
+    x &= 0x1fffffULL
+    x = (x | (x << 32)) & 0x1f00000000ffffULL
+    x = (x | (x << 16)) & 0x1f0000ff0000ffULL
+    x = (x | (x << 8)) & 0x100f00f00f00f00fULL
+    x = (x | (x << 4)) & 0x10c30c30c30c30c3ULL
+    x = (x | (x << 2)) & 0x1249249249249249ULL
+    return x
 
 
 cdef class Engine:
@@ -1306,11 +1317,11 @@ cdef class Engine:
         cdef int i, N = self.N
         # Morton (Z-order) key of the cell: particles near in space end up near
         # in memory along all three axes, not just along x
-        cc = self._cc.reshape(N, 3).astype(np.uint64)
-        key = np.zeros(N, dtype=np.uint64)
-        for bit in range(21):
-            for k in range(3):
-                key |= ((cc[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
+        key = np.empty(N, dtype=np.uint64)
+        cdef uint64_t[::1] kv = key
+        for i in range(N):
+            kv[i] = (_spread3(<uint64_t>self.cc[3 * i]) | (_spread3(<uint64_t>self.cc[3 * i + 1]) << 1)
+                     | (_spread3(<uint64_t>self.cc[3 * i + 2]) << 2))
         order = np.argsort(key, kind="stable").astype(np.int32)
         ident = np.arange(N, dtype=np.int32)
         if np.array_equal(order, ident):
