@@ -1089,15 +1089,18 @@ cdef class Engine:
         self.n_cell += 1
         # only the layer of cells that has just become adjacent is new
         layer = c + (1 if up else -1)
-        nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
-        ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
-        nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
         if k == 0:
             nx = self._layer(0, layer, ix, sx)
-        elif k == 1:
+        else:
+            nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
+        if k == 1:
             ny = self._layer(1, layer, iy, sy)
         else:
+            ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
+        if k == 2:
             nz = self._layer(2, layer, iz, sz)
+        else:
+            nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
         if nx > 0 and ny > 0 and nz > 0:
             # merge the new neighbours into the two earliest candidates
             best, partner = self.E[i].pt, self.E[i].pj
