@@ -110,9 +110,36 @@ STATUS_OK = ST_OK
 STATUS_ZERO_TIME = ST_ZERO_TIME
 STATUS_RATE = ST_RATE
 RING = RING_SIZE
-# from this many particles on, the records no longer fit in a core's L2 cache
-# (about 300 bytes each) and the loop prefetches the next event's records
-PREFETCH_MIN_N = 8192
+def _l2_cache_bytes():
+    """This machine's per-core L2 cache in bytes (Linux), else None."""
+    import os
+    try:
+        size = os.sysconf("SC_LEVEL2_CACHE_SIZE")
+        if size > 0:
+            return int(size)
+    except (ValueError, OSError, AttributeError):
+        pass
+    import glob
+    for d in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*"):
+        try:
+            with open(d + "/level") as f:
+                if f.read().strip() != "2":
+                    continue
+            with open(d + "/size") as f:
+                text = f.read().strip().upper()
+            mult = {"K": 1024, "M": 1024 * 1024}.get(text[-1:], 1)
+            return int(text.rstrip("KM")) * mult
+        except (OSError, ValueError):
+            continue
+    return None
+
+
+# a particle's hot records take about 300 bytes; from this many particles on
+# they no longer fit in a core's L2 cache and the loop prefetches the next
+# event's records (8192 where the cache size is unknown)
+BYTES_PER_PARTICLE = 300
+L2_CACHE_BYTES = _l2_cache_bytes()
+PREFETCH_MIN_N = max(1024, L2_CACHE_BYTES // BYTES_PER_PARTICLE) if L2_CACHE_BYTES else 8192
 # a neighbour-list (or candidate) entry packs the partner j and the code 0..26
 # of its periodic image: (j << NL_SHIFT) | code, decoded by a shift and a mask
 cdef enum:

@@ -188,7 +188,7 @@ def test_same_scene_same_seed_identical(scene):
 
 @pytest.mark.parametrize("neighbour_list", [False, True], ids=["cells", "lists"])
 def test_large_scene_prefetch_path_changes_nothing(neighbour_list):
-    """The prefetches of large scenes (N >= 8192: the next event's records,
+    """The prefetches of large scenes (beyond the L2 cache: the next event's records,
     the heap's next level, whole list rows, cell coordinates) only move data:
     switched on for a small box, the run is bit-identical, and the heap stays
     consistent."""
@@ -201,6 +201,20 @@ def test_large_scene_prefetch_path_changes_nothing(neighbour_list):
     fetch.run(events=40_000)
     _assert_identical(plain, fetch)
     assert fetch._engine.check_heap()
+
+
+def test_prefetch_threshold_follows_the_l2_cache():
+    from granular_ext import _loop
+
+    l2 = _loop._l2_cache_bytes()
+    assert l2 is None or l2 > 0
+    if l2:
+        assert _loop.PREFETCH_MIN_N == max(1024, l2 // _loop.BYTES_PER_PARTICLE)
+    else:
+        assert _loop.PREFETCH_MIN_N == 8192
+    big = elastic_box(n=max(_loop.PREFETCH_MIN_N, 1100), eta=0.3)
+    assert granular.Simulation(big)._engine.prefetch_next
+    assert not granular.Simulation(elastic_box(n=300))._engine.prefetch_next
 
 
 def test_hot_arrays_are_cache_line_and_huge_page_aligned():
