@@ -110,6 +110,8 @@ STATUS_OK = ST_OK
 STATUS_ZERO_TIME = ST_ZERO_TIME
 STATUS_RATE = ST_RATE
 RING = RING_SIZE
+
+
 def _l2_cache_bytes():
     """This machine's per-core L2 cache in bytes (Linux), else None."""
     import os
@@ -140,12 +142,14 @@ def _l2_cache_bytes():
 BYTES_PER_PARTICLE = 300
 L2_CACHE_BYTES = _l2_cache_bytes()
 PREFETCH_MIN_N = max(1024, L2_CACHE_BYTES // BYTES_PER_PARTICLE) if L2_CACHE_BYTES else 8192
+
 # a neighbour-list (or candidate) entry packs the partner j and the code 0..26
 # of its periodic image: (j << NL_SHIFT) | code, decoded by a shift and a mask
 cdef enum:
     NL_SHIFT = 5
     NL_MASK = 31
-NL_ENCODING = "shift5"
+
+# the most particles that packing allows
 MAX_PARTICLES = (1 << (31 - NL_SHIFT)) - 1
 
 
