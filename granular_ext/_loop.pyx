@@ -207,6 +207,19 @@ def _aligned(shape, dtype, fill=0, int lead=0):
     return arr[lead:].reshape(shape)
 
 
+def _repack_list_entries(nl, shift):
+    """List entries of a saved state in this build's packing.  ``shift`` is the
+    state's NL_SHIFT; None for states from before it was saved, whose entries
+    were j * 27 + code."""
+    if shift == NL_SHIFT:
+        return nl
+    if shift is None:
+        j, code = nl // 27, nl % 27
+    else:
+        j, code = nl >> shift, nl & ((1 << shift) - 1)
+    return np.where(nl >= 0, (j << NL_SHIFT) | code, nl).astype(nl.dtype)
+
+
 cdef inline uint64_t _spread3(uint64_t x) noexcept nogil:
     """The low 21 bits of x spread to every third bit (bit b to bit 3 b)."""
     x &= 0x1fffffULL
@@ -877,11 +890,12 @@ cdef class Engine:
         # for bk < 0, bk H2 = -2 bk H >= 0, so ck <= bk H2 keeps every candidate with
         # (ck <= 0) | (ck < -2 bk H) (and ck = -2 bk H > 0, which the root pass rejects)
         cdef double H2 = -2.0 * (tb2 - T)
+        cdef bint has_g = self.has_g
         cdef double B[64]
         cdef double C[64]
         cdef int S[64]
         # (two copies of the pass: a scene without gravity pays nothing for it)
-        if self.has_g:
+        if has_g:
             for k in range(m):
                 e = L[k]
                 b = &P[e >> NL_SHIFT]
@@ -933,7 +947,7 @@ cdef class Engine:
                     continue           # certainly not among the two earliest
                 b = &P[j]
                 dt = T - b.t
-                if self.has_g:
+                if has_g:
                     dvx = avx - (b.v[0] + gx * dt)
                     dvy = avy - (b.v[1] + gy * dt)
                     dvz = avz - (b.v[2] + gz * dt)
@@ -1407,9 +1421,8 @@ cdef class Engine:
             self._set_capacity(np.asarray(st["nl"]).shape[0] // self.N)
         for name, dst in self._arrays().items():
             src = np.asarray(st[name])
-            if name == "nl" and "nl_shift" not in st and src.size:
-                # states written before the shift encoding: entries j * 27 + code
-                src = np.where(src >= 0, ((src // 27) << NL_SHIFT) | (src % 27), src).astype(src.dtype)
+            if name == "nl" and src.size:
+                src = _repack_list_entries(src, int(st["nl_shift"]) if "nl_shift" in st else None)
             if src.shape != dst.shape or src.dtype != dst.dtype:
                 raise ValueError(f"state array {name!r} has shape {src.shape} / {src.dtype}, "
                                  f"expected {dst.shape} / {dst.dtype}")
