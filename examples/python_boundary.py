@@ -17,6 +17,14 @@ loop, through its generic (slower) path; the simulation says so once with a
   v' = v - (1 + c) [(v - v_w) . n] n, with the restitution of the scene's rule
   (``kind="wall"`` selects c_w).
 
+A third method is optional: ``may_touch(lo, hi, radius)`` says, for each
+axis-aligned box ``[lo[m], hi[m]]`` (the simulation's cells, asked once when
+it starts), whether a sphere whose centre stays in the box could touch the
+boundary.  The loop then predicts this boundary's contacts only for spheres in
+cells where it could (the others are predicted when they cross into such a
+cell), which saves most predictions of a boundary far from most spheres.
+The default, True everywhere, is always safe.
+
 The lid's gap is a parabola in time, h(tau) = h + w tau + a tau^2, and
 :func:`first_contact` takes its first closing root with the numerically
 stable formula -- the same arithmetic as the compiled ``PlaneWall``, so this
@@ -54,6 +62,10 @@ class Lid(granular.Boundary):
 
     def inside(self, positions, radii):
         return np.asarray(positions)[:, 2] <= self.height - np.asarray(radii) + 1e-12
+
+    def may_touch(self, lo, hi, radius):
+        # a sphere whose centre stays below height - radius cannot reach the lid
+        return ~(self.height - np.asarray(hi)[:, 2] > radius)
 
     def to_dict(self):
         return {"height": self.height}

@@ -7,6 +7,9 @@ and ``contact(t, position, velocity, radius)`` (outward unit normal and the
 boundary velocity); or in Cython against ``granular_ext/_boundaries.pxd``,
 overriding ``c_predict`` / ``c_contact``, for full speed.  Gravity is set on
 the boundary by ``attach(gravity)`` (``self.gravity``, ``self.gz``...).
+An optional ``may_touch(lo, hi, radius)`` tells which cells of the grid a
+sphere can touch the boundary from; the event loop predicts the boundary's
+contacts only there (the built-in boundaries all have one).
 """
 
 import math

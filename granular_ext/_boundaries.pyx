@@ -95,6 +95,19 @@ cdef class Boundary:
         """Boolean array: which spheres lie on the domain side (default: all)."""
         return np.ones(len(np.asarray(radii)), dtype=bool)
 
+    def may_touch(self, lo, hi, double radius):
+        """Boolean array (M,): could a sphere of radius ``radius`` whose centre
+        stays in the box ``[lo[m], hi[m]]`` ((M, 3) arrays; entries may be
+        infinite) touch this boundary?
+
+        The event loop predicts this boundary's contacts only for particles in
+        cells where this is True: a sphere elsewhere must cross a cell face
+        first, and is predicted again there.  A False must therefore be
+        certain; True is always safe.  The default, True everywhere, never
+        skips a prediction: override it with a conservative test to save them.
+        """
+        return np.ones(len(np.asarray(lo)), dtype=bool)
+
     # -- the compiled kernels (generic implementation = the Python path) ----
     cdef double c_predict(self, double t, const double* x, const double* v,
                           double radius, int* recheck) except? -2.0:
@@ -195,6 +208,15 @@ cdef class CylinderWall(CompiledBoundary):
             raise ValueError(f"gravity = {tuple(gravity)!r} is invalid for a CylinderWall: "
                              "gravity must be along the cylinder axis z")
 
+    def may_touch(self, lo, hi, double radius):
+        """True where the box's farthest point from the axis is within one
+        radius of the wall: rho_max + r >= R."""
+        lo = np.asarray(lo, dtype=float)
+        hi = np.asarray(hi, dtype=float)
+        fx = np.maximum(np.abs(lo[:, 0]), np.abs(hi[:, 0]))
+        fy = np.maximum(np.abs(lo[:, 1]), np.abs(hi[:, 1]))
+        return np.hypot(fx, fy) + radius >= self.radius
+
     cdef double c_predict(self, double t, const double* x, const double* v,
                           double radius, int* recheck) except? -2.0:
         cdef double a = v[0] * v[0] + v[1] * v[1]
@@ -258,6 +280,19 @@ cdef class PlaneWall(CompiledBoundary):
         nv = nv / ln
         self.px, self.py, self.pz = p
         self.nx, self.ny, self.nz = nv
+
+    def may_touch(self, lo, hi, double radius):
+        """True where the box's point nearest the plane is within one radius of
+        it: min over the box of (x - p) . n <= r."""
+        lo = np.asarray(lo, dtype=float)
+        hi = np.asarray(hi, dtype=float)
+        h = np.full(len(lo), -(self.px * self.nx + self.py * self.ny + self.pz * self.nz))
+        for k, nk in enumerate((self.nx, self.ny, self.nz)):
+            if nk > 0.0:
+                h = h + lo[:, k] * nk
+            elif nk < 0.0:
+                h = h + hi[:, k] * nk
+        return ~(h > radius)          # (an infinite box side gives -inf: True)
 
     cdef double c_predict(self, double t, const double* x, const double* v,
                           double radius, int* recheck) except? -2.0:
@@ -353,6 +388,12 @@ cdef class VibratingBase(CompiledBoundary):
         p = np.asarray(positions, dtype=float)
         return p[:, 2] - np.asarray(radii) >= self.amplitude - 1e-12
 
+    def may_touch(self, lo, hi, double radius):
+        """True where the box reaches down to one radius above the base's
+        highest point: z_min - r <= A (the height stays within [-A, A], as in
+        both subclasses here; a subclass that moves otherwise overrides this)."""
+        return ~(np.asarray(lo, dtype=float)[:, 2] - radius > self.amplitude)
+
 
 cdef class SawtoothBase(VibratingBase):
     """The paper's vibrating base: a symmetric saw-tooth of amplitude A and
@@ -363,7 +404,8 @@ cdef class SawtoothBase(VibratingBase):
     Prediction is closed form segment by segment: within a half period the
     gap h = z - r - z_b is a parabola, so first_contact() gives the root; if
     it lies beyond the segment the next segment is tried.  A sphere higher than
-    A + r is first brought down to that height in one step.
+    A + r at the start of a segment is first brought down to that height in
+    one step.
     """
 
     def __init__(self, double amplitude, double frequency, double phase=0.0):
@@ -402,13 +444,15 @@ cdef class SawtoothBase(VibratingBase):
         cdef long seg
         cdef int it
         recheck[0] = 0
-        if h > A:
-            # descend to the top of the base's stroke first
-            tau = first_contact(h - A, vz, a)
-            if tau == INFINITY:
-                return INFINITY
-            t0 = t + tau
         for it in range(100000):
+            dt = t0 - t
+            hh = h + vz * dt + a * dt * dt      # the bottom's height at t0
+            if hh > A:
+                # above the base's stroke: descend to its top first
+                tau = first_contact(hh - A, vz + 2.0 * a * dt, a)
+                if tau == INFINITY:
+                    return INFINITY
+                t0 = t0 + tau
             seg = self._segment(t0, &te)
             u = self.speed if (seg % 2 == 0) else -self.speed
             zb = self._height(t0)

@@ -258,6 +258,13 @@ cdef class Engine:
     cdef int* cnext
     cdef int* cprev
     cdef int* cc          # 3 cell coordinates per particle
+    cdef object _CT, _CD
+    cdef double* CT       # under gravity, per particle: each axis's next crossing time
+    cdef signed char* CD  # and its direction code (4 slots per particle)
+    cdef readonly bint axis_cache
+    cdef object _bmask
+    cdef uint64_t* bmask  # per cell: the boundaries a sphere in it may touch
+    cdef readonly bint cull_boundaries
     # candidate events and the calendar
     cdef object _E, _H, _hp
     cdef Ev* E
@@ -420,6 +427,14 @@ cdef class Engine:
             self._X0 = np.zeros(0)
             self._nn = np.zeros(0, dtype=np.int32)
             self._nl = np.zeros(0, dtype=np.int32)
+        self.axis_cache = self.has_g and not self.use_nl
+        self._CT = _aligned(4 * self.N if self.axis_cache else 4, np.float64)
+        self._CT[...] = INFINITY
+        self._CD = np.full(4 * self.N if self.axis_cache else 4, -1, dtype=np.int8)
+        self.CT = <double*>cnp.PyArray_DATA(self._CT)
+        self.CD = <signed char*>cnp.PyArray_DATA(self._CD)
+        self._bmask = self._boundary_masks(float(np.max(radii)) if self.N else 0.0)
+        self.bmask = <uint64_t*>cnp.PyArray_DATA(self._bmask)
         for i in range(self.N):
             self._insert_cell(i)
         if self.use_nl:
@@ -428,6 +443,59 @@ cdef class Engine:
         for i in range(self.N):
             self._predict_full(i)
         self.reorder()
+
+    def _boundary_masks(self, double rmax):
+        """Per cell, the bit mask of the boundaries a sphere (radius <= rmax)
+        whose centre is in the cell may touch, from each boundary's
+        ``may_touch`` (cells padded by 1 %, the outer layers of a non-periodic
+        axis reaching to infinity).  A sphere in a cell without a boundary's
+        bit must cross a cell face before it can touch that boundary, so its
+        contact is predicted only then (`_cross_cell`).  Off (every bit set)
+        with neighbour lists (a particle strays from its cell between list
+        builds) and with more than 64 boundaries."""
+        ncells = self.nc[0] * self.nc[1] * self.nc[2]
+        full = np.uint64((1 << self.n_bounds) - 1) if self.n_bounds < 64 else np.uint64(2**64 - 1)
+        self.cull_boundaries = (not self.use_nl) and 0 < self.n_bounds <= 64 and ncells > 1
+        if not self.cull_boundaries:
+            return np.full(max(1, ncells), full, dtype=np.uint64)
+        idx = np.arange(ncells)
+        c = (idx % self.nc[0], (idx // self.nc[0]) % self.nc[1], idx // (self.nc[0] * self.nc[1]))
+        lo = np.empty((ncells, 3))
+        hi = np.empty((ncells, 3))
+        for k in range(3):
+            pad = 0.01 * self.cl[k]
+            lo[:, k] = self.clo[k] + c[k] * self.cl[k] - pad
+            hi[:, k] = self.clo[k] + (c[k] + 1.0) * self.cl[k] + pad
+            if not self.per[k]:
+                lo[c[k] == 0, k] = -INFINITY
+                hi[c[k] == self.nc[k] - 1, k] = INFINITY
+        mask = np.zeros(ncells, dtype=np.uint64)
+        for kb, b in enumerate(self.bounds):
+            near = np.asarray(b.may_touch(lo, hi, rmax), dtype=bool).reshape(-1)
+            if near.shape != (ncells,):
+                raise ValueError(f"{type(b).__name__}.may_touch returned shape {near.shape}: "
+                                 f"one boolean per box, ({ncells},), is required")
+            mask[near] |= np.uint64(1 << kb)
+        return mask
+
+    def set_boundary_culling(self, bint on):
+        """Switch the per-cell culling of boundary predictions on (the
+        default) or off, and predict every particle again (diagnostics and
+        tests: the two must give the same events, to rounding)."""
+        cdef int i
+        if on:
+            self._bmask = self._boundary_masks(float(np.max(self._P[:, 7])) if self.N else 0.0)
+        else:
+            self._bmask = np.full(self._bmask.shape[0], np.uint64(2**64 - 1), dtype=np.uint64)
+            self.cull_boundaries = False
+        self.bmask = <uint64_t*>cnp.PyArray_DATA(self._bmask)
+        for i in range(self.N):
+            self._predict_full(i)
+
+    def boundary_mask(self):
+        """The per-cell boundary bit masks (a copy; cell index
+        cx + nx (cy + ny cz))."""
+        return np.array(self._bmask, copy=True)
 
     # ------------------------------------------------------------------ heap
     cdef inline void _place(self, int pos, double key, int item) noexcept:
@@ -449,10 +517,15 @@ cdef class Engine:
         self._place(pos, key, item)
 
     cdef inline void _sift_down(self, int pos) noexcept:
-        cdef double key = self.H[pos].k
-        cdef int item = self.H[pos].i
+        # locals: the stores below (an int into hp) could alias the engine's
+        # int fields, which the compiler would otherwise reload every level
+        cdef HEnt* H = self.H
+        cdef int* hp = self.hp
+        cdef bint pf = self.prefetch_next
+        cdef double key = H[pos].k
+        cdef int item = H[pos].i
         cdef int n = self.N
-        cdef int child, c, last
+        cdef int child, c, last, j
         cdef double kc
         while True:
             # 4-ary heap: half the depth of a binary one, children contiguous
@@ -462,26 +535,30 @@ cdef class Engine:
             last = child + 4
             if last > n:
                 last = n
-            if self.prefetch_next and 4 * last - 3 < n:
+            if pf and 4 * last - 3 < n:
                 # the next level's four candidate groups, one line each
                 for c in range(child, last):
-                    prefetch(&self.H[4 * c + 1])
+                    prefetch(&H[4 * c + 1])
             if last - child == 4:
                 # the earliest of four, first index on ties, without branches
-                child += argmin4(self.H[child].k, self.H[child + 1].k,
-                                 self.H[child + 2].k, self.H[child + 3].k)
-                kc = self.H[child].k
+                child += argmin4(H[child].k, H[child + 1].k, H[child + 2].k, H[child + 3].k)
+                kc = H[child].k
             else:
-                kc = self.H[child].k
+                kc = H[child].k
                 for c in range(child + 1, last):
-                    if self.H[c].k < kc:
-                        kc = self.H[c].k
+                    if H[c].k < kc:
+                        kc = H[c].k
                         child = c
             if kc >= key:
                 break
-            self._place(pos, kc, self.H[child].i)
+            j = H[child].i
+            H[pos].k = kc
+            H[pos].i = j
+            hp[j] = pos
             pos = child
-        self._place(pos, key, item)
+        H[pos].k = key
+        H[pos].i = item
+        hp[item] = pos
 
     cdef inline void _schedule(self, int i) noexcept:
         cdef double key = self.E[i].pt
@@ -557,6 +634,13 @@ cdef class Engine:
         cdef double best = INFINITY, tau, a, v, x, lo
         cdef int k, c, best_dir = -1
         cdef bint inner_hi, inner_lo
+        if self.axis_cache:
+            # under gravity: keep each axis's crossing, so that a crossing
+            # re-predicts only its own axis (_cross_cell)
+            for k in range(3):
+                self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
+            self._crossing_from_axes(i)
+            return
         for k in range(3):
             c = self.cc[3 * i + k]
             inner_hi = c < self.nc[k] - 1 or self.per[k]
@@ -602,6 +686,65 @@ cdef class Engine:
         self.E[i].ct = q.t + best
         self.E[i].cd = best_dir
 
+    cdef inline double _axis_crossing(self, int i, int k, signed char* dirk) noexcept:
+        """Absolute time of i's next crossing of a face normal to axis k (the
+        per-axis part of _predict_crossing, same arithmetic), INFINITY if
+        none; dirk = 2k (down) or 2k + 1 (up), -1 if none."""
+        cdef Particle* q = &self.P[i]
+        cdef double best = INFINITY, tau, a, v, x, lo
+        cdef int c = self.cc[3 * i + k], d = -1
+        cdef bint inner_hi = c < self.nc[k] - 1 or self.per[k]
+        cdef bint inner_lo = c > 0 or self.per[k]
+        dirk[0] = -1
+        if not (inner_hi or inner_lo):
+            return INFINITY
+        lo = self.clo[k] + c * self.cl[k]
+        x = q.p[k]
+        v = q.v[k]
+        a = 0.5 * self.g[k]
+        if a == 0.0:
+            if v > 0.0 and inner_hi:
+                tau = (lo + self.cl[k] - x) / v
+                best = tau if tau > 0.0 else 0.0
+                d = 2 * k + 1
+            elif v < 0.0 and inner_lo:
+                tau = (x - lo) / (-v)
+                best = tau if tau > 0.0 else 0.0
+                d = 2 * k
+        else:
+            if inner_hi and (v > 0.0 or a > 0.0) and not (
+                    x >= lo + self.cl[k] and v > 0.0 and a < 0.0 and q.t - v / a == q.t):
+                tau = first_contact(lo + self.cl[k] - x, -v, -a)
+                if tau < best:
+                    best = tau
+                    d = 2 * k + 1
+            if inner_lo and (v < 0.0 or a < 0.0) and not (
+                    x <= lo and v < 0.0 and a > 0.0 and q.t - v / a == q.t):
+                tau = first_contact(x - lo, v, a)
+                if tau < best:
+                    best = tau
+                    d = 2 * k
+        if d < 0:
+            return INFINITY
+        dirk[0] = d
+        return q.t + best
+
+    cdef inline void _crossing_from_axes(self, int i) noexcept:
+        """E[i].ct, cd: the earliest of the stored per-axis crossings (the
+        first axis on ties)."""
+        cdef double* ct = &self.CT[4 * i]
+        cdef signed char* cd = &self.CD[4 * i]
+        cdef double best = ct[0]
+        cdef int k = 0
+        if ct[1] < best:
+            best = ct[1]
+            k = 1
+        if ct[2] < best:
+            best = ct[2]
+            k = 2
+        self.E[i].ct = best
+        self.E[i].cd = cd[k]
+
     # ------------------------------------------------------------ prediction
     cdef inline int _axis_neighbours(self, int k, int c, int* idx, double* sh) noexcept:
         """The (up to 3) neighbour cell coordinates along axis k and their
@@ -624,6 +767,21 @@ cdef class Engine:
             idx[n] = j
             n += 1
         return n
+
+    cdef inline bint _occupied(self, int* ix, int nx, int* iy, int ny, int* iz, int nz) noexcept:
+        """Whether any of the cells ix x iy x iz holds a particle (a dilute
+        gas's new layer of cells is often empty: skip the walk then)."""
+        cdef int u, w, z, base_z, base_y
+        cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1]
+        cdef int* head = self.head
+        for z in range(nz):
+            base_z = n01 * iz[z]
+            for w in range(ny):
+                base_y = base_z + n0 * iy[w]
+                for u in range(nx):
+                    if head[base_y + ix[u]] >= 0:
+                        return True
+        return False
 
     cdef inline void _walk_start(self, CellWalk* cw, int* ix, double* sx, int nx, int* iy,
                                  double* sy, int ny, int* iz, double* sz, int nz) noexcept:
@@ -701,7 +859,12 @@ cdef class Engine:
         cdef double best = INFINITY, tc
         cdef int k, re, best_k = -1, best_re = 0
         cdef Boundary b
+        cdef uint64_t near = 0xFFFFFFFFFFFFFFFF
+        if self.cull_boundaries:
+            near = self.bmask[self._cell_index(self.cc[3 * i], self.cc[3 * i + 1], self.cc[3 * i + 2])]
         for k in range(self.n_bounds):
+            if not ((near >> k) & 1):
+                continue        # out of reach until i crosses into a cell where it is not
             b = <Boundary>self.bptr[k]
             re = 0
             if self.bpy[k]:
@@ -1120,6 +1283,10 @@ cdef class Engine:
         cdef int k = dirc >> 1
         cdef int up = dirc & 1
         cdef int c, layer
+        cdef uint64_t near_before = 0
+        if self.cull_boundaries:
+            near_before = self.bmask[self._cell_index(self.cc[3 * i], self.cc[3 * i + 1],
+                                                      self.cc[3 * i + 2])]
         self._advance(i, T)
         self._unlink(i)
         c = self.cc[3 * i + k] + (1 if up else -1)
@@ -1132,6 +1299,9 @@ cdef class Engine:
         self.cc[3 * i + k] = c
         self._link(i)
         self.n_cell += 1
+        if self.cull_boundaries and (self.bmask[self._cell_index(self.cc[3 * i], self.cc[3 * i + 1],
+                                                                self.cc[3 * i + 2])] & ~near_before):
+            self._predict_boundaries(i)     # a boundary has come within reach
         # only the layer of cells that has just become adjacent is new
         layer = c + (1 if up else -1)
         if k == 0:
@@ -1146,7 +1316,7 @@ cdef class Engine:
             nz = self._layer(2, layer, iz, sz)
         else:
             nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
-        if nx > 0 and ny > 0 and nz > 0:
+        if nx > 0 and ny > 0 and nz > 0 and self._occupied(ix, nx, iy, ny, iz, nz):
             # merge the new neighbours into the two earliest candidates
             best, partner = self.E[i].pt, self.E[i].pj
             best2, partner2 = self.E[i].pt2, self.E[i].pj2
@@ -1163,7 +1333,12 @@ cdef class Engine:
                 self.E[i].pc2 = self.ncoll[partner2]
             self.E[i].pt2 = best2
             self.E[i].pj2 = partner2
-        self._predict_crossing(i)
+        if self.axis_cache:
+            # the other axes' crossings are unchanged: same parabola
+            self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
+            self._crossing_from_axes(i)
+        else:
+            self._predict_crossing(i)
         self._schedule(i)
         return 0
 
@@ -1380,6 +1555,10 @@ cdef class Engine:
             arr[...] = arr[order]
         cc3 = self._cc.reshape(N, 3)
         cc3[...] = cc3[order]
+        if self.axis_cache:
+            for arr in (self._CT, self._CD):
+                a4 = arr.reshape(N, 4)
+                a4[...] = a4[order]
         for arr in (self._E["pj"], self._E["pj2"], self._H["i"]):
             m = arr >= 0
             arr[m] = old2new[arr[m]]
@@ -1399,7 +1578,8 @@ cdef class Engine:
         return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
                 "ncoll": self._ncoll, "head": self._head, "cnext": self._cnext,
                 "cprev": self._cprev, "cc": self._cc, "E": self._E, "H": self._H, "hp": self._hp, "lc": self._lc,
-                "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn, "X0": self._X0}
+                "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn, "X0": self._X0,
+                "CT": self._CT, "CD": self._CD}
 
     def get_state(self):
         """Every array and scalar of the loop: restoring it continues the run
@@ -1419,7 +1599,10 @@ cdef class Engine:
         cdef int k
         if "nl" in st and self.use_nl and np.asarray(st["nl"]).shape != self._nl.shape:
             self._set_capacity(np.asarray(st["nl"]).shape[0] // self.N)
+        cdef int i
         for name, dst in self._arrays().items():
+            if name in ("CT", "CD") and name not in st:
+                continue            # a state from before the per-axis cache: rebuilt below
             src = np.asarray(st[name])
             if name == "nl" and src.size:
                 src = _repack_list_entries(src, int(st["nl_shift"]) if "nl_shift" in st else None)
@@ -1436,6 +1619,12 @@ cdef class Engine:
         self.ring_pos = ring_pos
         for k in range(RING_SIZE):
             self.ring[k] = int(st["ring"][k])
+        if self.axis_cache and "CT" not in st:
+            # each axis's crossing from the stored state (E keeps the stored
+            # earliest one, so the heap stays as it was)
+            for i in range(self.N):
+                for k in range(3):
+                    self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
 
     def check_heap(self):
         """Debug: verify the heap property and the position index."""

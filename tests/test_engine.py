@@ -122,6 +122,42 @@ def test_dense_elastic_periodic_box_invariants():
     assert_ledger_matches_counters(sim)
 
 
+def test_boundary_culling_changes_nothing_but_rounding():
+    """Boundary contacts are predicted only in cells within a boundary's
+    reach (``Boundary.may_touch``).  With the culling switched off the paper's
+    scene runs the same events, to rounding, until chaos amplifies it."""
+    a = granular.Simulation(paper_scene(n1=200, n2=100))
+    b = granular.Simulation(paper_scene(n1=200, n2=100))
+    assert a._engine.cull_boundaries
+    b._engine.set_boundary_culling(False)
+    assert not b._engine.cull_boundaries
+    a.run(events=6000)
+    b.run(events=6000)
+    for k in COUNTERS:
+        assert a.counters[k] == b.counters[k], k
+    assert a.counters["wall"] > 100 and a.counters["base"] > 50
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(a.velocities, b.velocities, rtol=0, atol=1e-8)
+    # the masks: the base bit exactly in the layers a sphere's bottom can
+    # reach the base's top (+A) from, the wall bit only in the outer cells
+    g = a.grid
+    mask = a._engine.boundary_mask().reshape(g["n"][2], g["n"][1], g["n"][0])
+    kinds = [bd.kind_name for bd in a.boundaries]
+    base_bit, wall_bit = 1 << kinds.index("base"), 1 << kinds.index("wall")
+    A, rmax = a.scene.base.amplitude, a.radii.max()
+    z_lo = g["lo"][2] + np.arange(g["n"][2]) * g["size"][2] - 0.01 * g["size"][2]
+    z_lo[0] = -np.inf
+    reach = z_lo - rmax <= A
+    has_base = (mask & base_bit).astype(bool)
+    assert np.array_equal(has_base.all(axis=(1, 2)), reach)
+    assert np.array_equal(has_base.any(axis=(1, 2)), reach)
+    assert 1 <= reach.sum() <= 3
+    has_wall = (mask & wall_bit).astype(bool)
+    assert not has_wall[:, g["n"][1] // 2, g["n"][0] // 2].any()     # the axis
+    assert has_wall[:, 0, 0].all()                                   # a corner
+    a.check()
+
+
 def test_run_time_stops_exactly_and_advances_everybody():
     sim = granular.Simulation(paper_scene(n1=100, n2=50))
     for dt in (0.01, 1e-4, 0.123):
@@ -285,6 +321,34 @@ def test_checkpoint_from_before_the_shift_encoding_still_loads():
     a.run(events=5000)
     b.run(events=5000)
     _assert_identical(a, b)
+
+
+def test_checkpoint_from_before_the_per_axis_crossing_cache_still_loads():
+    """Under gravity each axis's next crossing is kept ("CT", "CD"); a state
+    written before has them rebuilt from its particles (from the particles'
+    latest clocks, so to rounding): the run continues with the same events,
+    to rounding, and stays valid."""
+    scene = paper_scene(n1=200, n2=100)
+    a = granular.Simulation(scene)
+    a.run(events=20_000)
+    assert a._engine.axis_cache
+    state = copy.deepcopy(a.get_state())
+    ct = state.pop("CT")
+    state.pop("CD")
+    b = granular.Simulation.from_state(scene, state)
+    ct_b = b.get_state()["CT"]
+    np.testing.assert_array_equal(np.isfinite(ct_b), np.isfinite(ct))
+    fin = np.isfinite(ct)
+    np.testing.assert_allclose(ct_b[fin], ct[fin], rtol=1e-13, atol=0)
+    np.testing.assert_array_equal(b.get_state()["CD"], a.get_state()["CD"])
+    a.run(events=3000)
+    b.run(events=3000)
+    for k in COUNTERS:
+        assert a.counters[k] == b.counters[k], k
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-10)
+    b.run(events=20_000)
+    b.check()
+    assert not granular.Simulation(elastic_box(n=300))._engine.axis_cache     # no gravity: no cache
 
 
 def test_checkpoint_survives_npz_round_trip(tmp_path):

@@ -179,6 +179,9 @@ def test_python_boundary_forwarding_to_a_cylinder_wall_matches_compiled():
         def contact(self, t, position, velocity, radius):
             return self.inner.contact(t, position, velocity, radius)
 
+        def may_touch(self, lo, hi, radius):
+            return self.inner.may_touch(lo, hi, radius)
+
     ref, _ = build_sim(_inner_cylinder_scene(CylinderWall(R_in), R_in), 0)
     py, _ = build_sim(_inner_cylinder_scene(Forward(R_in), R_in), 1)
     run_quiet(ref, events=EVENTS)
@@ -236,8 +239,18 @@ def test_python_boundary_errors_are_reported():
         sim = granular.Simulation(small_paper().evolve(boundaries=(BadNormal(0.02),)))
         with pytest.raises(ValueError, match="normal of length"):
             sim.run(events=500_000)
+
+        class PastEverywhere(Past):
+            def may_touch(self, lo, hi, radius):
+                return np.ones(len(lo), dtype=bool)
+
+        # predicted for every sphere at the start
         with pytest.raises(ValueError, match="earlier than the current time"):
-            granular.Simulation(small_paper().evolve(boundaries=(Past(0.03),)))
+            granular.Simulation(small_paper().evolve(boundaries=(PastEverywhere(0.03),)))
+        # out of every sphere's reach at the start: reported once one comes near
+        sim = granular.Simulation(small_paper().evolve(boundaries=(Past(0.03),)))
+        with pytest.raises(ValueError, match="earlier than the current time"):
+            sim.run(events=500_000)
 
 
 def test_python_rule_out_of_range_is_reported():

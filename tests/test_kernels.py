@@ -594,3 +594,63 @@ def test_sinusoidal_predict_grazing_near_turning_point(eps, gz):
         check_prediction(gap, t, tc, 2.0 / nu, tol=1e-12, n=200001, root_tol=SIN_TOL + 1e-12)
         if eps < -1e-12:
             assert tc <= ts, "a real (shallow) crossing near the turning point was missed"
+
+
+# ---------------------------------------------------------------------------
+# may_touch: the per-cell culling of boundary predictions must be conservative
+# ---------------------------------------------------------------------------
+
+def _boxes_and_points(rng, m, span):
+    """m random boxes (some sides infinite) and a random point in each."""
+    a = rng.uniform(-span, span, (m, 3))
+    b = a + rng.uniform(0.0, 0.5 * span, (m, 3))
+    pts = a + rng.uniform(0.0, 1.0, (m, 3)) * (b - a)
+    lo, hi = a.copy(), b.copy()
+    lo[rng.random((m, 3)) < 0.1] = -math.inf
+    hi[rng.random((m, 3)) < 0.1] = math.inf
+    return lo, hi, pts
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), r=F(1e-4, 5e-3))
+def test_may_touch_is_conservative(seed, r):
+    """Where a built-in boundary says a box is out of reach, no sphere centred
+    in the box touches it (and some boxes are out of reach: it culls)."""
+    rng = np.random.default_rng(seed)
+    R, A = 0.05, 1.7e-3
+    nrm = rng.normal(size=3)
+    nrm /= np.linalg.norm(nrm)
+    p0 = rng.uniform(-0.02, 0.02, 3)
+    cases = [
+        (CylinderWall(R), lambda x: np.hypot(x[:, 0], x[:, 1]) + r >= R),
+        (PlaneWall(p0, nrm), lambda x: (x - p0) @ nrm <= r),
+        (SawtoothBase(A, 50.0, 0.3), lambda x: x[:, 2] - r <= A),
+        (SinusoidalBase(A, 50.0, 0.3), lambda x: x[:, 2] - r <= A),
+    ]
+    lo, hi, pts = _boxes_and_points(rng, 400, 0.06)
+    for b, touches in cases:
+        near = np.asarray(b.may_touch(lo, hi, r))
+        assert near.shape == (400,) and near.dtype == bool
+        assert not np.any(touches(pts) & ~near), type(b).__name__
+        # the 8 corners of a finite box out of reach are out of reach too
+        fin = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+        for bits in range(8):
+            c = np.where([(bits >> k) & 1 for k in range(3)], hi, lo)[fin]
+            assert not np.any(touches(c) & ~near[fin]), type(b).__name__
+        # an infinite box reaches everything; a small box far inside reaches nothing
+        assert b.may_touch(np.full((1, 3), -math.inf), np.full((1, 3), math.inf), r)[0]
+    inner = np.array([[-0.001, -0.001, 0.02]]), np.array([[0.001, 0.001, 0.021]])
+    assert not CylinderWall(R).may_touch(*inner, r)[0]
+    assert not SawtoothBase(A, 50.0).may_touch(*inner, r)[0]
+
+
+def test_default_may_touch_culls_nothing():
+    class Anything(granular.Boundary):
+        def predict(self, t, position, velocity, radius):
+            return math.inf
+
+        def contact(self, t, position, velocity, radius):
+            return np.array([0.0, 0.0, -1.0]), np.zeros(3)
+
+    lo = np.zeros((5, 3))
+    assert Anything().may_touch(lo, lo + 1.0, 1e-3).tolist() == [True] * 5
