@@ -638,8 +638,13 @@ cdef class Engine:
             # under gravity: keep each axis's crossing, so that a crossing
             # re-predicts only its own axis (_cross_cell)
             for k in range(3):
-                self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
-            self._crossing_from_axes(i)
+                tau = self._axis_crossing(i, k, &self.CD[4 * i + k])
+                self.CT[4 * i + k] = tau
+                if tau < best:                  # the first axis on ties
+                    best = tau
+                    best_dir = self.CD[4 * i + k]
+            self.E[i].ct = best
+            self.E[i].cd = best_dir
             return
         for k in range(3):
             c = self.cc[3 * i + k]
