@@ -75,6 +75,13 @@ cdef struct Ev:
     short cd         # crossing direction (2 axis + up), -2 list expiry
 
 # a walk over the particles of up to 27 cells, the cells' lists side by side
+cdef struct CellWalk:
+    int C[27]        # the next member of each unfinished cell list
+    int CE[27]       # that cell's periodic image code
+    int nact         # unfinished lists this round
+    int q            # position in this round
+    int k2           # lists carried to the next round
+
 # a heap entry: key and particle side by side
 cdef struct HEnt:
     double k
@@ -781,34 +788,21 @@ cdef class Engine:
                         return True
         return False
 
-    cdef inline int _walk_start(self, int* C, int* CE, int* ix, double* sx, int nx, int* iy,
-                                double* sy, int ny, int* iz, double* sz, int nz) noexcept:
-        """Start a walk over the cells ix x iy x iz (shifts s: periodic images):
-        C gets the head of each non-empty cell, CE its image code; returns
-        how many.  The callers then walk the cells' lists side by side, one
-        member of each per round, so that their loads are independent
-        (memory-level parallelism), with the walk's counters in locals
-        (registers: stores into C could alias counters kept in memory)::
-
-            q = k2 = 0
-            while True:
-                if q >= n:                  # the round is over
-                    if k2 == 0: break
-                    n, q, k2 = k2, 0, 0
-                j, code = C[q], CE[q]; q += 1
-                C[k2], CE[k2] = cnext[j], code; k2 += cnext[j] >= 0
-        """
+    cdef inline void _walk_start(self, CellWalk* cw, int* ix, double* sx, int nx, int* iy,
+                                 double* sy, int ny, int* iz, double* sz, int nz) noexcept:
+        """Start a walk over the cells ix x iy x iz (shifts s: periodic images).
+        The cells' lists are walked side by side, one member of each per round,
+        so that their loads are independent (memory-level parallelism)."""
         cdef int u, w, z, j, cz, cy, base_z, base_y
         cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1]
         cdef int ex[3]
         cdef int ey[3]
-        cdef int nact = 0
-        cdef int* head = self.head
         # each axis's part of the image code (0, 1, 2 for a shift -, 0, +), once
         for u in range(nx):
             ex[u] = (1 if sx[u] > 0 else (-1 if sx[u] < 0 else 0)) + 1
         for w in range(ny):
             ey[w] = 3 * ((1 if sy[w] > 0 else (-1 if sy[w] < 0 else 0)) + 1)
+        cw.nact = 0
         for z in range(nz):
             base_z = n01 * iz[z]
             cz = 9 * ((1 if sz[z] > 0 else (-1 if sz[z] < 0 else 0)) + 1)
@@ -816,11 +810,30 @@ cdef class Engine:
                 base_y = base_z + n0 * iy[w]
                 cy = cz + ey[w]
                 for u in range(nx):
-                    j = head[base_y + ix[u]]
-                    C[nact] = j
-                    CE[nact] = cy + ex[u]
-                    nact += (j >= 0)
-        return nact
+                    j = self.head[base_y + ix[u]]
+                    cw.C[cw.nact] = j
+                    cw.CE[cw.nact] = cy + ex[u]
+                    cw.nact += (j >= 0)
+        cw.q = 0
+        cw.k2 = 0
+
+    cdef inline int _walk_next(self, CellWalk* cw, int* code) noexcept:
+        """The next particle of the walk (its image code in code), -1 at the end."""
+        cdef int j, nj
+        while cw.q >= cw.nact:
+            if cw.k2 == 0:
+                return -1
+            cw.nact = cw.k2
+            cw.q = 0
+            cw.k2 = 0
+        j = cw.C[cw.q]
+        code[0] = cw.CE[cw.q]
+        cw.q += 1
+        nj = self.cnext[j]
+        cw.C[cw.k2] = nj
+        cw.CE[cw.k2] = code[0]
+        cw.k2 += (nj >= 0)
+        return j
 
     cdef void _scan_cells(self, int i, int* ix, double* sx, int nx, int* iy, double* sy,
                           int ny, int* iz, double* sz, int nz, double* best,
@@ -829,25 +842,13 @@ cdef class Engine:
         cells: gather the candidates (with their image codes), then evaluate
         them in blocks (see _candidates)."""
         cdef int L[64]
-        cdef int C[27]
-        cdef int CE[27]
-        cdef int j, nj, code, m = 0, q = 0, k2 = 0
-        cdef int* cnext = self.cnext
-        cdef int nact = self._walk_start(C, CE, ix, sx, nx, iy, sy, ny, iz, sz, nz)
+        cdef int j, code, m = 0
+        cdef CellWalk cw
+        self._walk_start(&cw, ix, sx, nx, iy, sy, ny, iz, sz, nz)
         while True:
-            if q >= nact:
-                if k2 == 0:
-                    break
-                nact = k2
-                q = 0
-                k2 = 0
-            j = C[q]
-            code = CE[q]
-            q += 1
-            nj = cnext[j]
-            C[k2] = nj
-            CE[k2] = code
-            k2 += (nj >= 0)
+            j = self._walk_next(&cw, &code)
+            if j < 0:
+                break
             if j != i:
                 prefetch(&self.P[j])
                 L[m] = (j << NL_SHIFT) | code
@@ -973,28 +974,15 @@ cdef class Engine:
         cdef double dx, dy, dz, reach, ri = self.P[i].r
         cdef double* Xi = &self.X0[3 * i]
         cdef double* Xj
-        cdef int C[27]
-        cdef int CE[27]
-        cdef int nj, q = 0, k2 = 0, nact
-        cdef int* cnext = self.cnext
+        cdef CellWalk cw
         nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
         ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
         nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
-        nact = self._walk_start(C, CE, ix, sx, nx, iy, sy, ny, iz, sz, nz)
+        self._walk_start(&cw, ix, sx, nx, iy, sy, ny, iz, sz, nz)
         while True:
-            if q >= nact:
-                if k2 == 0:
-                    break
-                nact = k2
-                q = 0
-                k2 = 0
-            j = C[q]
-            code = CE[q]
-            q += 1
-            nj = cnext[j]
-            C[k2] = nj
-            CE[k2] = code
-            k2 += (nj >= 0)
+            j = self._walk_next(&cw, &code)
+            if j < 0:
+                break
             if j != i and (not only_higher or j > i):
                 Xj = &self.X0[3 * j]
                 dx = Xi[0] - Xj[0] - self.shv[code][0]
