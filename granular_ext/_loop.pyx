@@ -630,13 +630,15 @@ cdef class Engine:
             self.cprev[nx] = pv
 
     cdef void _predict_crossing(self, int i) noexcept:
+        """i's next cell crossing (E[i].ct, cd).  Under gravity each axis's
+        crossing is kept (CT, CD), so that a crossing re-predicts only the
+        axis it crossed (_cross_cell); in straight flight (no gravity: no
+        cache) the three axes cost a division each."""
         cdef Particle* q = &self.P[i]
-        cdef double best = INFINITY, tau, a, v, x, lo
+        cdef double best = INFINITY, tau, v, x, lo
         cdef int k, c, best_dir = -1
         cdef bint inner_hi, inner_lo
         if self.axis_cache:
-            # under gravity: keep each axis's crossing, so that a crossing
-            # re-predicts only its own axis (_cross_cell)
             for k in range(3):
                 tau = self._axis_crossing(i, k, &self.CD[4 * i + k])
                 self.CT[4 * i + k] = tau
@@ -650,41 +652,21 @@ cdef class Engine:
             c = self.cc[3 * i + k]
             inner_hi = c < self.nc[k] - 1 or self.per[k]
             inner_lo = c > 0 or self.per[k]
-            if not (inner_hi or inner_lo):
-                continue
             lo = self.clo[k] + c * self.cl[k]
             x = q.p[k]
             v = q.v[k]
-            a = 0.5 * self.g[k] if self.has_g else 0.0
-            if a == 0.0:
-                # straight flight: only the face ahead can be crossed
-                if v > 0.0 and inner_hi:
-                    tau = (lo + self.cl[k] - x) / v
-                    if tau < 0.0:
-                        tau = 0.0
-                    if tau < best:
-                        best = tau
-                        best_dir = 2 * k + 1
-                elif v < 0.0 and inner_lo:
-                    tau = (x - lo) / (-v)
-                    if tau < 0.0:
-                        tau = 0.0
-                    if tau < best:
-                        best = tau
-                        best_dir = 2 * k
-                continue
-            # A sphere on a face, moving out but turned back by gravity within
-            # less than the clock's resolution, does not cross it (it would
-            # flip between the two cells at one instant for ever).
-            if inner_hi and (v > 0.0 or a > 0.0) and not (
-                    x >= lo + self.cl[k] and v > 0.0 and a < 0.0 and q.t - v / a == q.t):
-                tau = first_contact(lo + self.cl[k] - x, -v, -a)
+            # straight flight: only the face ahead can be crossed
+            if v > 0.0 and inner_hi:
+                tau = (lo + self.cl[k] - x) / v
+                if tau < 0.0:
+                    tau = 0.0
                 if tau < best:
                     best = tau
                     best_dir = 2 * k + 1
-            if inner_lo and (v < 0.0 or a < 0.0) and not (
-                    x <= lo and v < 0.0 and a > 0.0 and q.t - v / a == q.t):
-                tau = first_contact(x - lo, v, a)
+            elif v < 0.0 and inner_lo:
+                tau = (x - lo) / (-v)
+                if tau < 0.0:
+                    tau = 0.0
                 if tau < best:
                     best = tau
                     best_dir = 2 * k
@@ -692,9 +674,8 @@ cdef class Engine:
         self.E[i].cd = best_dir
 
     cdef inline double _axis_crossing(self, int i, int k, signed char* dirk) noexcept:
-        """Absolute time of i's next crossing of a face normal to axis k (the
-        per-axis part of _predict_crossing, same arithmetic), INFINITY if
-        none; dirk = 2k (down) or 2k + 1 (up), -1 if none."""
+        """Absolute time of i's next crossing of a face normal to axis k,
+        INFINITY if none; dirk = 2k (down) or 2k + 1 (up), -1 if none."""
         cdef Particle* q = &self.P[i]
         cdef double best = INFINITY, tau, a, v, x, lo
         cdef int c = self.cc[3 * i + k], d = -1
@@ -717,6 +698,9 @@ cdef class Engine:
                 best = tau if tau > 0.0 else 0.0
                 d = 2 * k
         else:
+            # A sphere on a face, moving out but turned back by gravity within
+            # less than the clock's resolution, does not cross it (it would
+            # flip between the two cells at one instant for ever).
             if inner_hi and (v > 0.0 or a > 0.0) and not (
                     x >= lo + self.cl[k] and v > 0.0 and a < 0.0 and q.t - v / a == q.t):
                 tau = first_contact(lo + self.cl[k] - x, -v, -a)
