@@ -453,11 +453,12 @@ cdef class SawtoothBase(VibratingBase):
                 if tau == INFINITY:
                     return INFINITY
                 t0 = t0 + tau
+                dt = t0 - t
+                hh = h + vz * dt + a * dt * dt
             seg = self._segment(t0, &te)
             u = self.speed if (seg % 2 == 0) else -self.speed
             zb = self._height(t0)
-            dt = t0 - t
-            hh = h + vz * dt + a * dt * dt - zb
+            hh = hh - zb                        # the gap to the base at t0
             w = vz + 2.0 * a * dt - u
             tau = first_contact(hh, w, a)
             if t0 + tau <= te:

@@ -640,13 +640,8 @@ cdef class Engine:
         cdef bint inner_hi, inner_lo
         if self.axis_cache:
             for k in range(3):
-                tau = self._axis_crossing(i, k, &self.CD[4 * i + k])
-                self.CT[4 * i + k] = tau
-                if tau < best:                  # the first axis on ties
-                    best = tau
-                    best_dir = self.CD[4 * i + k]
-            self.E[i].ct = best
-            self.E[i].cd = best_dir
+                self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
+            self._crossing_from_axes(i)
             return
         for k in range(3):
             c = self.cc[3 * i + k]
@@ -1585,10 +1580,9 @@ cdef class Engine:
         return st
 
     def set_state(self, st):
-        cdef int k
+        cdef int i, k
         if "nl" in st and self.use_nl and np.asarray(st["nl"]).shape != self._nl.shape:
             self._set_capacity(np.asarray(st["nl"]).shape[0] // self.N)
-        cdef int i
         for name, dst in self._arrays().items():
             if name in ("CT", "CD") and name not in st:
                 continue            # a state from before the per-axis cache: rebuilt below
