@@ -82,6 +82,15 @@ cdef struct CellWalk:
     int q            # position in this round
     int k2           # lists carried to the next round
 
+# one axis's part of a cell walk: up to 3 cell coordinates along the axis, as
+# linear-index offsets (coordinate x stride) and periodic image code parts
+# ((shift sign + 1) x 1, 3 or 9); precomputed per axis and coordinate
+cdef struct AxisList:
+    int n
+    int off[3]
+    int code[3]
+    int pad
+
 # a heap entry: key and particle side by side
 cdef struct HEnt:
     double k
@@ -258,6 +267,13 @@ cdef class Engine:
     cdef int* cnext
     cdef int* cprev
     cdef int* cc          # 3 cell coordinates per particle
+    cdef object _ci, _nbt
+    cdef int* ci          # linear cell index per particle (derived from cc)
+    cdef int stride[3]
+    cdef int axb[3]
+    # per axis and coordinate: the 3 neighbour coordinates, the layer below
+    # and the layer above (AxisList NB[3 (axb[k] + c) + 0, 1, 2])
+    cdef AxisList* NB
     cdef object _CT, _CD
     cdef double* CT       # under gravity, per particle: each axis's next crossing time
     cdef signed char* CD  # and its direction code (4 slots per particle)
@@ -354,6 +370,9 @@ cdef class Engine:
         self.cnext = <int*>cnp.PyArray_DATA(self._cnext)
         self.cprev = <int*>cnp.PyArray_DATA(self._cprev)
         self.cc = <int*>cnp.PyArray_DATA(self._cc)
+        self._ci = _aligned(self.N, np.int32)
+        self.ci = <int*>cnp.PyArray_DATA(self._ci)
+        self._build_tables()
         self._E = _aligned(self.N, EV_DTYPE)
         for name in ("pt", "pt2", "bt", "ct"):
             self._E[name] = INFINITY
@@ -443,6 +462,53 @@ cdef class Engine:
         for i in range(self.N):
             self._predict_full(i)
         self.reorder()
+
+    def _build_tables(self):
+        """The per-axis neighbour tables of the cell walks (AxisList): for
+        every axis k and cell coordinate c, the coordinates c - 1, c, c + 1
+        that exist (wrapped on a periodic axis, with the image code of the
+        wrap), and the layers c - 1 and c + 1 alone (a crossing's new layer)."""
+        self.stride[0] = 1
+        self.stride[1] = self.nc[0]
+        self.stride[2] = self.nc[0] * self.nc[1]
+        self.axb[0] = 0
+        self.axb[1] = self.nc[0]
+        self.axb[2] = self.nc[0] + self.nc[1]
+        total = self.nc[0] + self.nc[1] + self.nc[2]
+        t = np.zeros((total, 3, 8), dtype=np.int32)
+        for k in range(3):
+            nk, st, mul, per = self.nc[k], self.stride[k], (1, 3, 9)[k], self.per[k]
+            for c in range(nk):
+                row = t[self.axb[k] + c]
+                for d in (-1, 0, 1):
+                    j = c + d
+                    part = 1
+                    if j < 0:
+                        if not per:
+                            continue
+                        j += nk
+                        part = 0
+                    elif j >= nk:
+                        if not per:
+                            continue
+                        j -= nk
+                        part = 2
+                    n = row[0, 0]
+                    row[0, 1 + n] = j * st
+                    row[0, 4 + n] = part * mul
+                    row[0, 0] = n + 1
+                    if d != 0:
+                        L = 1 if d < 0 else 2
+                        row[L, 0] = 1
+                        row[L, 1] = j * st
+                        row[L, 4] = part * mul
+        self._nbt = t
+        self.NB = <AxisList*>cnp.PyArray_DATA(self._nbt)
+
+    cdef inline AxisList* _nb(self, int k, int c, int which) noexcept:
+        """Axis k's neighbour list at coordinate c: 0 all three, 1 the layer
+        below, 2 the layer above."""
+        return &self.NB[3 * (self.axb[k] + c) + which]
 
     def _boundary_masks(self, double rmax):
         """Per cell, the bit mask of the boundaries a sphere (radius <= rmax)
@@ -608,10 +674,11 @@ cdef class Engine:
             else:
                 c = <int>f
             self.cc[3 * i + k] = c
+        self.ci[i] = self._cell_index(self.cc[3 * i], self.cc[3 * i + 1], self.cc[3 * i + 2])
         self._link(i)
 
     cdef inline void _link(self, int i) noexcept:
-        cdef int c = self._cell_index(self.cc[3 * i], self.cc[3 * i + 1], self.cc[3 * i + 2])
+        cdef int c = self.ci[i]
         cdef int h = self.head[c]
         self.cnext[i] = h
         self.cprev[i] = -1
@@ -625,7 +692,7 @@ cdef class Engine:
         if pv >= 0:
             self.cnext[pv] = nx
         else:
-            self.head[self._cell_index(self.cc[3 * i], self.cc[3 * i + 1], self.cc[3 * i + 2])] = nx
+            self.head[self.ci[i]] = nx
         if nx >= 0:
             self.cprev[nx] = pv
 
@@ -730,68 +797,25 @@ cdef class Engine:
         self.E[i].cd = cd[k]
 
     # ------------------------------------------------------------ prediction
-    cdef inline int _axis_neighbours(self, int k, int c, int* idx, double* sh) noexcept:
-        """The (up to 3) neighbour cell coordinates along axis k and their
-        periodic image shifts; returns how many."""
-        cdef int d, j, n = 0
-        for d in range(-1, 2):
-            j = c + d
-            if j < 0:
-                if not self.per[k]:
-                    continue
-                j += self.nc[k]
-                sh[n] = -self.box[k]
-            elif j >= self.nc[k]:
-                if not self.per[k]:
-                    continue
-                j -= self.nc[k]
-                sh[n] = self.box[k]
-            else:
-                sh[n] = 0.0
-            idx[n] = j
-            n += 1
-        return n
-
-    cdef inline bint _occupied(self, int* ix, int nx, int* iy, int ny, int* iz, int nz) noexcept:
-        """Whether any of the cells ix x iy x iz holds a particle (a dilute
-        gas's new layer of cells is often empty: skip the walk then)."""
-        cdef int u, w, z, base_z, base_y
-        cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1]
-        cdef int* head = self.head
-        for z in range(nz):
-            base_z = n01 * iz[z]
-            for w in range(ny):
-                base_y = base_z + n0 * iy[w]
-                for u in range(nx):
-                    if head[base_y + ix[u]] >= 0:
-                        return True
-        return False
-
-    cdef inline void _walk_start(self, CellWalk* cw, int* ix, double* sx, int nx, int* iy,
-                                 double* sy, int ny, int* iz, double* sz, int nz) noexcept:
-        """Start a walk over the cells ix x iy x iz (shifts s: periodic images).
-        The cells' lists are walked side by side, one member of each per round,
-        so that their loads are independent (memory-level parallelism)."""
+    cdef inline void _walk_start(self, CellWalk* cw, AxisList* X, AxisList* Y,
+                                 AxisList* Z) noexcept:
+        """Start a walk over the cells X x Y x Z (per-axis lists of the
+        neighbour tables).  The cells' lists are walked side by side, one
+        member of each per round, so that their loads are independent
+        (memory-level parallelism)."""
         cdef int u, w, z, j, cz, cy, base_z, base_y
-        cdef int n0 = self.nc[0], n01 = self.nc[0] * self.nc[1]
-        cdef int ex[3]
-        cdef int ey[3]
-        # each axis's part of the image code (0, 1, 2 for a shift -, 0, +), once
-        for u in range(nx):
-            ex[u] = (1 if sx[u] > 0 else (-1 if sx[u] < 0 else 0)) + 1
-        for w in range(ny):
-            ey[w] = 3 * ((1 if sy[w] > 0 else (-1 if sy[w] < 0 else 0)) + 1)
+        cdef int* head = self.head
         cw.nact = 0
-        for z in range(nz):
-            base_z = n01 * iz[z]
-            cz = 9 * ((1 if sz[z] > 0 else (-1 if sz[z] < 0 else 0)) + 1)
-            for w in range(ny):
-                base_y = base_z + n0 * iy[w]
-                cy = cz + ey[w]
-                for u in range(nx):
-                    j = self.head[base_y + ix[u]]
+        for z in range(Z.n):
+            base_z = Z.off[z]
+            cz = Z.code[z]
+            for w in range(Y.n):
+                base_y = base_z + Y.off[w]
+                cy = cz + Y.code[w]
+                for u in range(X.n):
+                    j = head[base_y + X.off[u]]
                     cw.C[cw.nact] = j
-                    cw.CE[cw.nact] = cy + ex[u]
+                    cw.CE[cw.nact] = cy + X.code[u]
                     cw.nact += (j >= 0)
         cw.q = 0
         cw.k2 = 0
@@ -814,16 +838,18 @@ cdef class Engine:
         cw.k2 += (nj >= 0)
         return j
 
-    cdef void _scan_cells(self, int i, int* ix, double* sx, int nx, int* iy, double* sy,
-                          int ny, int* iz, double* sz, int nz, double* best,
-                          int* partner, double* best2, int* partner2) noexcept:
-        """Earliest two pair collisions of i with the particles of the given
-        cells: gather the candidates (with their image codes), then evaluate
-        them in blocks (see _candidates)."""
+    cdef int _scan_cells(self, int i, AxisList* X, AxisList* Y, AxisList* Z, double* best,
+                         int* partner, double* best2, int* partner2) noexcept:
+        """Earliest two pair collisions of i with the particles of the cells
+        X x Y x Z: gather the candidates (with their image codes), then
+        evaluate them in blocks (see _candidates).  Returns whether any cell
+        held a particle (a dilute gas's new layer of cells is often empty)."""
         cdef int L[64]
         cdef int j, code, m = 0
         cdef CellWalk cw
-        self._walk_start(&cw, ix, sx, nx, iy, sy, ny, iz, sz, nz)
+        self._walk_start(&cw, X, Y, Z)
+        if cw.nact == 0:
+            return 0
         while True:
             j = self._walk_next(&cw, &code)
             if j < 0:
@@ -837,6 +863,7 @@ cdef class Engine:
                     m = 0
         if m:
             self._candidates(i, L, m, best, partner, best2, partner2)
+        return 1
 
     cdef int _predict_boundaries(self, int i) except -1:
         cdef Particle* q = &self.P[i]
@@ -845,7 +872,7 @@ cdef class Engine:
         cdef Boundary b
         cdef uint64_t near = 0xFFFFFFFFFFFFFFFF
         if self.cull_boundaries:
-            near = self.bmask[self._cell_index(self.cc[3 * i], self.cc[3 * i + 1], self.cc[3 * i + 2])]
+            near = self.bmask[self.ci[i]]
         for k in range(self.n_bounds):
             if not ((near >> k) & 1):
                 continue        # out of reach until i crosses into a cell where it is not
@@ -867,13 +894,7 @@ cdef class Engine:
     cdef int _predict_full(self, int i) except -1:
         """All candidate events of particle i from the current time (i is
         advanced to it)."""
-        cdef int ix[3]
-        cdef int iy[3]
-        cdef int iz[3]
-        cdef double sx[3]
-        cdef double sy[3]
-        cdef double sz[3]
-        cdef int nx, ny, nz, partner = -1, partner2 = -1
+        cdef int partner = -1, partner2 = -1
         cdef double best = INFINITY, best2 = INFINITY
         self._advance(i, self.t_now)
         if self.n_bounds:
@@ -893,10 +914,8 @@ cdef class Engine:
         else:
             self._predict_crossing(i)
             best2 = best
-            nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
-            ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
-            nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
-            self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner, &best2, &partner2)
+            self._scan_cells(i, self._nb(0, self.cc[3 * i], 0), self._nb(1, self.cc[3 * i + 1], 0),
+                             self._nb(2, self.cc[3 * i + 2], 0), &best, &partner, &best2, &partner2)
         self.E[i].pt = best if partner >= 0 else INFINITY
         self.E[i].pj = partner
         self.E[i].pc = self.ncoll[partner] if partner >= 0 else 0
@@ -943,21 +962,13 @@ cdef class Engine:
     cdef void _build_list(self, int i, bint only_higher) noexcept:
         """Find the partners of i's list centre in the 27 cells around it and
         enter the pair in both lists (at start-up only pairs j > i)."""
-        cdef int ix[3]
-        cdef int iy[3]
-        cdef int iz[3]
-        cdef double sx[3]
-        cdef double sy[3]
-        cdef double sz[3]
-        cdef int nx, ny, nz, j, code
+        cdef int j, code
         cdef double dx, dy, dz, reach, ri = self.P[i].r
         cdef double* Xi = &self.X0[3 * i]
         cdef double* Xj
         cdef CellWalk cw
-        nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
-        ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
-        nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
-        self._walk_start(&cw, ix, sx, nx, iy, sy, ny, iz, sz, nz)
+        self._walk_start(&cw, self._nb(0, self.cc[3 * i], 0), self._nb(1, self.cc[3 * i + 1], 0),
+                         self._nb(2, self.cc[3 * i + 2], 0))
         while True:
             j = self._walk_next(&cw, &code)
             if j < 0:
@@ -1255,25 +1266,20 @@ cdef class Engine:
         return 0
 
     cdef int _cross_cell(self, int i, double T) except -1:
-        cdef int ix[3]
-        cdef int iy[3]
-        cdef int iz[3]
-        cdef double sx[3]
-        cdef double sy[3]
-        cdef double sz[3]
-        cdef int nx, ny, nz, partner, partner2
+        cdef AxisList* A[3]
+        cdef int partner, partner2, old
         cdef double best, best2
         cdef int dirc = self.E[i].cd
         cdef int k = dirc >> 1
         cdef int up = dirc & 1
-        cdef int c, layer
+        cdef int c, kk
         cdef uint64_t near_before = 0
         if self.cull_boundaries:
-            near_before = self.bmask[self._cell_index(self.cc[3 * i], self.cc[3 * i + 1],
-                                                      self.cc[3 * i + 2])]
+            near_before = self.bmask[self.ci[i]]
         self._advance(i, T)
         self._unlink(i)
-        c = self.cc[3 * i + k] + (1 if up else -1)
+        old = self.cc[3 * i + k]
+        c = old + (1 if up else -1)
         if c >= self.nc[k]:
             c = 0
             self.P[i].p[k] -= self.box[k]
@@ -1281,30 +1287,19 @@ cdef class Engine:
             c = self.nc[k] - 1
             self.P[i].p[k] += self.box[k]
         self.cc[3 * i + k] = c
+        self.ci[i] += (c - old) * self.stride[k]
         self._link(i)
         self.n_cell += 1
-        if self.cull_boundaries and (self.bmask[self._cell_index(self.cc[3 * i], self.cc[3 * i + 1],
-                                                                self.cc[3 * i + 2])] & ~near_before):
+        if self.cull_boundaries and (self.bmask[self.ci[i]] & ~near_before):
             self._predict_boundaries(i)     # a boundary has come within reach
         # only the layer of cells that has just become adjacent is new
-        layer = c + (1 if up else -1)
-        if k == 0:
-            nx = self._layer(0, layer, ix, sx)
-        else:
-            nx = self._axis_neighbours(0, self.cc[3 * i], ix, sx)
-        if k == 1:
-            ny = self._layer(1, layer, iy, sy)
-        else:
-            ny = self._axis_neighbours(1, self.cc[3 * i + 1], iy, sy)
-        if k == 2:
-            nz = self._layer(2, layer, iz, sz)
-        else:
-            nz = self._axis_neighbours(2, self.cc[3 * i + 2], iz, sz)
-        if nx > 0 and ny > 0 and nz > 0 and self._occupied(ix, nx, iy, ny, iz, nz):
-            # merge the new neighbours into the two earliest candidates
-            best, partner = self.E[i].pt, self.E[i].pj
-            best2, partner2 = self.E[i].pt2, self.E[i].pj2
-            self._scan_cells(i, ix, sx, nx, iy, sy, ny, iz, sz, nz, &best, &partner, &best2, &partner2)
+        for kk in range(3):
+            A[kk] = self._nb(kk, self.cc[3 * i + kk], 0)
+        A[k] = self._nb(k, c, 2 if up else 1)
+        # merge the new neighbours into the two earliest candidates
+        best, partner = self.E[i].pt, self.E[i].pj
+        best2, partner2 = self.E[i].pt2, self.E[i].pj2
+        if A[k].n and self._scan_cells(i, A[0], A[1], A[2], &best, &partner, &best2, &partner2):
             if partner != self.E[i].pj or best != self.E[i].pt:
                 if partner2 == self.E[i].pj and best2 == self.E[i].pt:
                     self.E[i].pc2 = self.E[i].pc        # the old earliest became second
@@ -1325,22 +1320,6 @@ cdef class Engine:
             self._predict_crossing(i)
         self._schedule(i)
         return 0
-
-    cdef inline int _layer(self, int k, int j, int* idx, double* sh) noexcept:
-        if j < 0:
-            if not self.per[k]:
-                return 0
-            j += self.nc[k]
-            sh[0] = -self.box[k]
-        elif j >= self.nc[k]:
-            if not self.per[k]:
-                return 0
-            j -= self.nc[k]
-            sh[0] = self.box[k]
-        else:
-            sh[0] = 0.0
-        idx[0] = j
-        return 1
 
     cdef int _step(self) except -1:
         """Process the earliest event.  Returns a STATUS code."""
@@ -1554,9 +1533,15 @@ cdef class Engine:
             L[...] = L[order]
             m = L >= 0
             L[m] = (old2new[L[m] >> NL_SHIFT] << NL_SHIFT) | (L[m] & NL_MASK)
+        self._update_ci()
         self._head[...] = -1
         for i in range(N):
             self._link(i)
+
+    def _update_ci(self):
+        """The linear cell index of every particle from its cell coordinates."""
+        cc3 = self._cc.reshape(self.N, 3)
+        self._ci[...] = cc3[:, 0] + self.nc[0] * (cc3[:, 1] + self.nc[1] * cc3[:, 2])
 
     cdef dict _arrays(self):
         return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
@@ -1602,6 +1587,7 @@ cdef class Engine:
         self.ring_pos = ring_pos
         for k in range(RING_SIZE):
             self.ring[k] = int(st["ring"][k])
+        self._update_ci()
         if self.axis_cache and "CT" not in st:
             # each axis's crossing from the stored state (E keeps the stored
             # earliest one, so the heap stays as it was)
