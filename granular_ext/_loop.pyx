@@ -1,5 +1,5 @@
 # cython: language_level=3
-"""The event loop: exact free flight, one event per particle, cells or lists, a heap.
+"""The event loop: exact free flight, one event per particle, cells or lists, a winner tree.
 
 Design (see docs/theory.rst):
 
@@ -10,7 +10,7 @@ Design (see docs/theory.rst):
 * Each particle keeps its candidate events: its two earliest pair collisions
   (partner j and j's collision count at prediction, for invalidation), its
   earliest boundary contact, and its next cell crossing (or neighbour-list
-  expiry).  The calendar is an indexed 4-ary heap over particles keyed by the
+  expiry).  The calendar is a 4-ary winner tree over particles keyed by the
   earliest: O(log N) per update.
 * Relative motion of two spheres under uniform gravity is linear, so pair
   prediction is the stable quadratic root of |dr + dv tau| = sigma; touching
@@ -91,7 +91,7 @@ cdef struct AxisList:
     int code[3]
     int pad
 
-# a heap entry: key and particle side by side
+# a calendar node: key and particle side by side
 cdef struct HEnt:
     double k
     int i
@@ -282,10 +282,13 @@ cdef class Engine:
     cdef uint64_t* bmask  # per cell: the boundaries a sphere in it may touch
     cdef readonly bint cull_boundaries
     # candidate events and the calendar
-    cdef object _E, _H, _hp
+    cdef object _E, _H
     cdef Ev* E
+    # the calendar: a 4-ary winner tree (node p's children 4p + 1 .. 4p + 4,
+    # each node the earliest of its children, the leftmost on ties); particle
+    # i is leaf TB + i, padded to a complete tree with infinite keys
     cdef HEnt* H
-    cdef int* hp
+    cdef int TB, TD
     # boundaries and rule
     cdef list bounds
     cdef object _bpy
@@ -381,13 +384,15 @@ cdef class Engine:
         self.E = <Ev*>cnp.PyArray_DATA(self._E)
         # three entries of padding in front: H[1] starts a cache line, so the 4
         # children 4p+1..4p+4 of any node p share one line
-        self._H = _aligned(self.N, HEAP_DTYPE, lead=3)
+        self.TD = 0
+        while (1 << (2 * self.TD)) < max(self.N, 1):
+            self.TD += 1
+        self.TB = ((1 << (2 * self.TD)) - 1) // 3
+        self._H = _aligned(self.TB + (1 << (2 * self.TD)), HEAP_DTYPE, lead=3)
         self._H["k"] = INFINITY
-        self._H["i"] = np.arange(self.N, dtype=np.int32)
+        self._H["i"] = -1
         self.H = <HEnt*>cnp.PyArray_DATA(self._H)
-        self._hp = _aligned(self.N, np.int32)
-        self._hp[:] = np.arange(self.N, dtype=np.int32)
-        self.hp = <int*>cnp.PyArray_DATA(self._hp)
+        self._build_calendar()
         self.bounds = list(boundaries)
         self.n_bounds = len(self.bounds)
         holder = np.zeros(max(1, self.n_bounds), dtype=np.intp)
@@ -563,82 +568,76 @@ cdef class Engine:
         cx + nx (cy + ny cz))."""
         return np.array(self._bmask, copy=True)
 
-    # ------------------------------------------------------------------ heap
-    cdef inline void _place(self, int pos, double key, int item) noexcept:
-        """Put ``item`` with ``key`` at heap position ``pos`` and index it."""
-        self.H[pos].k = key
-        self.H[pos].i = item
-        self.hp[item] = pos
-
-    cdef inline void _sift_up(self, int pos) noexcept:
-        cdef double key = self.H[pos].k
-        cdef int item = self.H[pos].i
-        cdef int parent
-        while pos > 0:
-            parent = (pos - 1) >> 2
-            if self.H[parent].k <= key:
-                break
-            self._place(pos, self.H[parent].k, self.H[parent].i)
-            pos = parent
-        self._place(pos, key, item)
-
-    cdef inline void _sift_down(self, int pos) noexcept:
-        # locals: the stores below (an int into hp) could alias the engine's
-        # int fields, which the compiler would otherwise reload every level
-        cdef HEnt* H = self.H
-        cdef int* hp = self.hp
-        cdef bint pf = self.prefetch_next
-        cdef double key = H[pos].k
-        cdef int item = H[pos].i
-        cdef int n = self.N
-        cdef int child, c, last, j
-        cdef double kc
-        while True:
-            # 4-ary heap: half the depth of a binary one, children contiguous
-            child = 4 * pos + 1
-            if child >= n:
-                break
-            last = child + 4
-            if last > n:
-                last = n
-            if pf and 4 * last - 3 < n:
-                # the next level's four candidate groups, one line each
-                for c in range(child, last):
-                    prefetch(&H[4 * c + 1])
-            if last - child == 4:
-                # the earliest of four, first index on ties, without branches
-                child += argmin4(H[child].k, H[child + 1].k, H[child + 2].k, H[child + 3].k)
-                kc = H[child].k
-            else:
-                kc = H[child].k
-                for c in range(child + 1, last):
-                    if H[c].k < kc:
-                        kc = H[c].k
-                        child = c
-            if kc >= key:
-                break
-            j = H[child].i
-            H[pos].k = kc
-            H[pos].i = j
-            hp[j] = pos
-            pos = child
-        H[pos].k = key
-        H[pos].i = item
-        hp[item] = pos
+    # -------------------------------------------------------------- calendar
+    def _build_calendar(self):
+        """The whole winner tree from the particles' candidate events (each
+        leaf keyed by the earliest): a pure function of the keys, so a
+        restored or renumbered state gets exactly the tree it had."""
+        H = self._H
+        E = self._E
+        leaves = H[self.TB:self.TB + (1 << (2 * self.TD))]
+        leaves["k"] = INFINITY
+        leaves["i"] = -1
+        if self.N:
+            leaves["k"][:self.N] = np.minimum(np.minimum(E["pt"], E["bt"]), E["ct"])
+            leaves["i"][:self.N] = np.arange(self.N, dtype=np.int32)
+        lo, n = self.TB, (1 << (2 * self.TD))
+        while n > 1:
+            kids = H[lo:lo + n].reshape(n // 4, 4)
+            w = np.argmin(kids["k"], axis=1)           # the first on ties, as argmin4
+            up = (lo - 1) // 4
+            H[up:up + n // 4] = kids[np.arange(n // 4), w]
+            lo, n = up, n // 4
 
     cdef inline void _schedule(self, int i) noexcept:
+        """Key i's leaf by its earliest candidate event and replay the
+        matches on its path to the root (O(log N), branch-free; stops where a
+        node's winner is unchanged)."""
+        cdef HEnt* H = self.H
         cdef double key = self.E[i].pt
+        cdef int pos, parent, first, w
         if self.E[i].bt < key:
             key = self.E[i].bt
         if self.E[i].ct < key:
             key = self.E[i].ct
-        cdef int pos = self.hp[i]
-        cdef double old = self.H[pos].k
-        self.H[pos].k = key
-        if key < old:
-            self._sift_up(pos)
-        elif key > old:
-            self._sift_down(pos)
+        pos = self.TB + i
+        H[pos].k = key
+        while pos > 0:
+            parent = (pos - 1) >> 2
+            first = 4 * parent + 1
+            w = first + argmin4(H[first].k, H[first + 1].k, H[first + 2].k, H[first + 3].k)
+            H[parent].k = H[w].k
+            H[parent].i = H[w].i
+            pos = parent
+
+    cdef inline int _runner_up(self) noexcept:
+        """The particle of the earliest node beside the winner's path in the
+        tree's top two levels: the next event's particle unless that one is
+        in the same sixteenth of the tree as the winner (-1 if none)."""
+        cdef HEnt* H = self.H
+        cdef double best = INFINITY
+        cdef int p = 0, d, c, w, first, nxt = -1
+        for d in range(2):
+            if d >= self.TD:
+                break
+            first = 4 * p + 1
+            w = first + argmin4(H[first].k, H[first + 1].k, H[first + 2].k, H[first + 3].k)
+            for c in range(first, first + 4):
+                if c != w and H[c].k < best:
+                    best = H[c].k
+                    nxt = H[c].i
+            p = w
+        return nxt
+
+    cdef inline void _prefetch_path(self, int i) noexcept:
+        """Start loading the groups of i's path below the cached top of the
+        tree (large scenes: its update comes at the end of the event)."""
+        cdef int pos = self.TB + i, d
+        for d in range(6):
+            if pos <= 0:
+                break
+            prefetch(&self.H[4 * ((pos - 1) >> 2) + 1])
+            pos = (pos - 1) >> 2
 
     # ---------------------------------------------------------------- motion
     cdef inline void _advance(self, int i, double T) noexcept:
@@ -1325,21 +1324,20 @@ cdef class Engine:
         """Process the earliest event.  Returns a STATUS code."""
         cdef int i = self.H[0].i
         cdef double T = self.H[0].k
-        cdef int j, c, nxt
-        # the next event is most likely the root's earliest child: start
-        # loading its records while this one is processed
+        cdef int j, nxt
+        # large scenes: start loading the next event's records (most likely
+        # the runner-up) and this particle's path in the calendar while this
+        # event is processed
         if self.prefetch_next:
-            nxt = 1
-            for c in range(2, 5):
-                if self.H[c].k < self.H[nxt].k:
-                    nxt = c
-            nxt = self.H[nxt].i
-            prefetch(&self.E[nxt])
-            prefetch(&self.P[nxt])
-            if self.use_nl:
-                self._prefetch_row(nxt)
-            else:
-                prefetch(&self.cc[3 * nxt])
+            self._prefetch_path(i)
+            nxt = self._runner_up()
+            if nxt >= 0:
+                prefetch(&self.E[nxt])
+                prefetch(&self.P[nxt])
+                if self.use_nl:
+                    self._prefetch_row(nxt)
+                else:
+                    prefetch(&self.cc[3 * nxt])
         if T < self.t_now:
             T = self.t_now
         # collapse detection: runs of zero-time events
@@ -1359,6 +1357,7 @@ cdef class Engine:
             prefetch(&self.P[j])
             if self.prefetch_next:
                 # large scenes: everything the collision and both re-predictions read
+                self._prefetch_path(j)
                 prefetch(&self.m[i])
                 prefetch(&self.m[j])
                 prefetch(&self.sp[i])
@@ -1514,7 +1513,7 @@ cdef class Engine:
             return
         old2new = np.empty(N, dtype=np.int32)
         old2new[order] = ident
-        for arr in (self._P, self._species, self._mass, self._ncoll, self._E, self._perm, self._hp):
+        for arr in (self._P, self._species, self._mass, self._ncoll, self._E, self._perm):
             arr[...] = arr[order]
         cc3 = self._cc.reshape(N, 3)
         cc3[...] = cc3[order]
@@ -1522,7 +1521,7 @@ cdef class Engine:
             for arr in (self._CT, self._CD):
                 a4 = arr.reshape(N, 4)
                 a4[...] = a4[order]
-        for arr in (self._E["pj"], self._E["pj2"], self._H["i"]):
+        for arr in (self._E["pj"], self._E["pj2"]):
             m = arr >= 0
             arr[m] = old2new[arr[m]]
         if self.use_nl:
@@ -1534,6 +1533,7 @@ cdef class Engine:
             m = L >= 0
             L[m] = (old2new[L[m] >> NL_SHIFT] << NL_SHIFT) | (L[m] & NL_MASK)
         self._update_ci()
+        self._build_calendar()
         self._head[...] = -1
         for i in range(N):
             self._link(i)
@@ -1546,7 +1546,7 @@ cdef class Engine:
     cdef dict _arrays(self):
         return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
                 "ncoll": self._ncoll, "head": self._head, "cnext": self._cnext,
-                "cprev": self._cprev, "cc": self._cc, "E": self._E, "H": self._H, "hp": self._hp, "lc": self._lc,
+                "cprev": self._cprev, "cc": self._cc, "E": self._E, "lc": self._lc,
                 "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn, "X0": self._X0,
                 "CT": self._CT, "CD": self._CD}
 
@@ -1590,16 +1590,31 @@ cdef class Engine:
         self._update_ci()
         if self.axis_cache and "CT" not in st:
             # each axis's crossing from the stored state (E keeps the stored
-            # earliest one, so the heap stays as it was)
+            # earliest one, so the calendar stays as it was)
             for i in range(self.N):
                 for k in range(3):
                     self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
+        # the calendar is a function of E (states before the winner tree
+        # stored a heap, "H" and "hp": it is not needed)
+        self._build_calendar()
 
-    def check_heap(self):
-        """Debug: verify the heap property and the position index."""
-        for pos in range(self.N):
-            if self.hp[self.H[pos].i] != pos:
+    def check_calendar(self):
+        """Debug: verify the winner tree: every leaf keyed by its particle's
+        earliest candidate, every node the leftmost earliest of its children."""
+        H = self._H
+        n = (1 << (2 * self.TD))
+        leaves = H[self.TB:self.TB + n]
+        keys = np.minimum(np.minimum(self._E["pt"], self._E["bt"]), self._E["ct"])
+        if not (np.array_equal(leaves["k"][:self.N], keys)
+                and np.array_equal(leaves["i"][:self.N], np.arange(self.N))
+                and np.all(leaves["k"][self.N:] == INFINITY)):
+            return False
+        lo = self.TB
+        while n > 1:
+            kids = H[lo:lo + n].reshape(n // 4, 4)
+            w = kids[np.arange(n // 4), np.argmin(kids["k"], axis=1)]
+            up = (lo - 1) // 4
+            if not np.array_equal(H[up:up + n // 4], w):
                 return False
-            if pos > 0 and self.H[(pos - 1) >> 2].k > self.H[pos].k:
-                return False
+            lo, n = up, n // 4
         return True

@@ -35,10 +35,10 @@ def test_restart_is_bit_identical(tmp_path):
     path = save_checkpoint(tmp_path / "c.h5", a)
     a.run(events=30_000)
     b = load_checkpoint(path)
-    assert b._engine.check_heap()
+    assert b._engine.check_calendar()
     b.run(events=30_000)
     _same(a, b)
-    assert a._engine.check_heap() and b._engine.check_heap()
+    assert a._engine.check_calendar() and b._engine.check_calendar()
 
 
 def test_restart_through_time_limit(tmp_path):

@@ -236,7 +236,7 @@ def test_large_scene_prefetch_path_changes_nothing(neighbour_list):
     plain.run(events=40_000)
     fetch.run(events=40_000)
     _assert_identical(plain, fetch)
-    assert fetch._engine.check_heap()
+    assert fetch._engine.check_calendar()
 
 
 def test_prefetch_threshold_follows_the_l2_cache():
@@ -320,6 +320,38 @@ def test_checkpoint_from_before_the_shift_encoding_still_loads():
     b = granular.Simulation.from_state(scene, state)
     a.run(events=5000)
     b.run(events=5000)
+    _assert_identical(a, b)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 16, 17, 65, 300])
+def test_calendar_is_consistent_for_any_size(n):
+    """The calendar is a 4-ary winner tree padded to a power of 4: for sizes
+    on and off the powers every node stays the leftmost earliest of its
+    children and every leaf its particle's earliest candidate."""
+    sim = granular.Simulation(elastic_box(n=n, eta=min(0.2, n / 200)), neighbour_list=False)
+    assert sim._engine.check_calendar()
+    for _ in range(5):
+        sim.run(events=400)
+        assert sim._engine.check_calendar()
+    # (a lone sphere has zero velocity once the mean is removed: no events)
+    assert sim.counters["events"] == (2000 if n > 1 else 0)
+
+
+def test_checkpoint_from_before_the_winner_tree_still_loads():
+    """States written before the winner tree held a heap ("H" of N entries
+    and positions "hp"): the calendar is rebuilt from the candidate events,
+    and the run continues bit for bit."""
+    scene = paper_scene(n1=60, n2=40, seed=5)
+    a = granular.Simulation(scene)
+    a.run(events=4000)
+    state = copy.deepcopy(a.get_state())
+    assert "H" not in state and "hp" not in state
+    state["H"] = np.zeros(100, dtype=[("k", "f8"), ("i", "i4"), ("pad", "i4")])
+    state["hp"] = np.arange(100, dtype=np.int32)
+    b = granular.Simulation.from_state(scene, state)
+    assert b._engine.check_calendar()
+    a.run(events=6000)
+    b.run(events=6000)
     _assert_identical(a, b)
 
 
