@@ -594,8 +594,9 @@ cdef class Engine:
         matches on its path to the root (O(log N), branch-free; stops where a
         node's winner is unchanged)."""
         cdef HEnt* H = self.H
+        cdef HEnt* g
         cdef double key = self.E[i].pt
-        cdef int pos, parent, first, w
+        cdef Py_ssize_t pos, parent     # (pointer-sized: no sign extensions)
         if self.E[i].bt < key:
             key = self.E[i].bt
         if self.E[i].ct < key:
@@ -604,10 +605,8 @@ cdef class Engine:
         H[pos].k = key
         while pos > 0:
             parent = (pos - 1) >> 2
-            first = 4 * parent + 1
-            w = first + argmin4(H[first].k, H[first + 1].k, H[first + 2].k, H[first + 3].k)
-            H[parent].k = H[w].k
-            H[parent].i = H[w].i
+            g = H + 4 * parent + 1      # the four siblings, one cache line
+            H[parent] = g[argmin4(g[0].k, g[1].k, g[2].k, g[3].k)]
             pos = parent
 
     cdef inline int _runner_up(self) noexcept:
