@@ -801,20 +801,22 @@ cdef class Engine:
         neighbour tables).  The cells' lists are walked side by side, one
         member of each per round, so that their loads are independent
         (memory-level parallelism)."""
-        cdef int u, w, z, j, cz, cy, base_z, base_y
+        cdef int u, w, z, j, cz, cy
+        cdef Py_ssize_t n = 0, base_z       # (a local count: the stores below
+        cdef int* row                       # cannot alias it)
         cdef int* head = self.head
-        cw.nact = 0
         for z in range(Z.n):
             base_z = Z.off[z]
             cz = Z.code[z]
             for w in range(Y.n):
-                base_y = base_z + Y.off[w]
+                row = head + base_z + Y.off[w]
                 cy = cz + Y.code[w]
                 for u in range(X.n):
-                    j = head[base_y + X.off[u]]
-                    cw.C[cw.nact] = j
-                    cw.CE[cw.nact] = cy + X.code[u]
-                    cw.nact += (j >= 0)
+                    j = row[X.off[u]]
+                    cw.C[n] = j
+                    cw.CE[n] = cy + X.code[u]
+                    n += (j >= 0)
+        cw.nact = <int>n
         cw.q = 0
         cw.k2 = 0
 
