@@ -23,6 +23,7 @@ Design (see docs/theory.rst):
   wall and base impacts; every impact is booked in the energy ledger.
 """
 
+cimport cython
 import ctypes
 
 import numpy as np
@@ -240,6 +241,7 @@ cdef inline uint64_t _spread3(uint64_t x) noexcept nogil:
     return x
 
 
+@cython.final
 cdef class Engine:
     """Compiled event loop (internal: use granular.Simulation)."""
 
