@@ -355,7 +355,10 @@ cdef class Engine:
         self._ncoll = _aligned(self.N, np.int64)
         self._perm = np.arange(self.N, dtype=np.int32)
         self.perm = <int*>cnp.PyArray_DATA(self._perm)
-        self.reorder_every = 50 * self.N + 10000
+        # renumbering pays only once the records outgrow the core's L2 cache
+        # (below that it cost 4 % of the paper scene's instructions, for no
+        # measurable locality gain)
+        self.reorder_every = 50 * self.N + 10000 if self.N >= PREFETCH_MIN_N else (1 << 62)
         self.next_reorder = self.reorder_every
         self.ncoll = <int64_t*>cnp.PyArray_DATA(self._ncoll)
         for k in range(3):

@@ -355,6 +355,31 @@ def test_checkpoint_from_before_the_winner_tree_still_loads():
     _assert_identical(a, b)
 
 
+def test_renumbering_changes_no_physics():
+    """The periodic renumbering (in cell order, from PREFETCH_MIN_N spheres
+    on) only moves records: forced on a small scene mid-run it leaves the
+    state and the following events as they were, and the calendar valid."""
+    from granular_ext._loop import PREFETCH_MIN_N
+    scene = paper_scene(n1=60, n2=40, seed=7)
+    a, b = granular.Simulation(scene), granular.Simulation(scene)
+    assert a._engine.reorder_every > 10 ** 15 > PREFETCH_MIN_N
+    assert granular.Simulation(elastic_box(n=PREFETCH_MIN_N, eta=0.3))._engine.reorder_every == \
+        50 * PREFETCH_MIN_N + 10000
+    a.run(events=3000)
+    b.run(events=3000)
+    x, v = a.positions.copy(), a.velocities.copy()
+    a._engine.reorder()
+    np.testing.assert_array_equal(a.positions, x)
+    np.testing.assert_array_equal(a.velocities, v)
+    assert a._engine.check_calendar()
+    a.run(events=5000)
+    b.run(events=5000)
+    for k in COUNTERS:
+        assert a.counters[k] == b.counters[k], k
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-12)
+    assert a._engine.check_calendar()
+
+
 def test_checkpoint_from_before_the_per_axis_crossing_cache_still_loads():
     """Under gravity each axis's next crossing is kept ("CT", "CD"); a state
     written before has them rebuilt from its particles (from the particles'
