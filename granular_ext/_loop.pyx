@@ -50,7 +50,10 @@ cdef extern from *:
     static inline int granular_argmin4(double k0, double k1, double k2, double k3) {
         int a = k1 < k0, b = k3 < k2;
         double ka = a ? k1 : k0, kb = b ? k3 : k2;
-        return kb < ka ? 2 + b : a;
+        int c = kb < ka;
+        /* (c ? 2 + b : a) in integer bit operations: compilers turn the
+           ternary into a branch, which the keys make unpredictable */
+        return a ^ ((a ^ (2 + b)) & -c);
     }
     """
     int argmin4 "granular_argmin4" (double k0, double k1, double k2, double k3) noexcept nogil
