@@ -1034,7 +1034,7 @@ cdef class Engine:
             self._candidates(i, row + start, m, best, partner, best2, partner2)
             start += m
 
-    cdef void _candidates(self, int i, const int* L, int m, double* best, int* partner,
+    cdef inline void _candidates(self, int i, const int* L, int m, double* best, int* partner,
                           double* best2, int* partner2) noexcept:
         """Fold the candidates L[k] = (j << NL_SHIFT) | periodic image code
         (at most 64) into the two earliest pair collisions of i.
