@@ -47,9 +47,9 @@ def test_inelastic_collapse_raises_in_a_subprocess_without_freezing():
         from granular import CollapseError
         from granular.accuracy import cooling_box
         from granular.simulation import Simulation
-        sim = Simulation(cooling_box(500, 0.3, 0.3, "plain", seed=1))
+        sim = Simulation(cooling_box(500, 0.3, 0.3, "plain", seed=6))
         try:
-            sim.run(collisions_per_particle=300)
+            sim.run(collisions_per_particle=1000)
         except CollapseError as e:
             print("COLLAPSE", e.time, list(e.particles))
             print(e)
@@ -66,9 +66,9 @@ def test_inelastic_collapse_raises_in_a_subprocess_without_freezing():
 
 
 def test_collapse_error_names_particles_time_and_remedies():
-    sim = Simulation(cooling_box(500, 0.3, 0.3, "plain", seed=1))
+    sim = Simulation(cooling_box(500, 0.3, 0.3, "plain", seed=6))
     with pytest.raises(CollapseError) as ei:
-        sim.run(collisions_per_particle=300)
+        sim.run(collisions_per_particle=1000)
     _assert_clear(ei.value)
     assert isinstance(ei.value, granular.GranularError) and isinstance(ei.value, RuntimeError)
     assert all(0 <= p < 500 for p in ei.value.particles)
@@ -76,14 +76,16 @@ def test_collapse_error_names_particles_time_and_remedies():
 
 @pytest.mark.parametrize("method,param", [("tc", 1e-4), ("elastic_below", 1e-3)])
 def test_tc_and_elastic_below_rescue_the_collapsing_gas(method, param):
-    o = run_stability(cooling_box(500, 0.3, 0.3, method, param, seed=1), collisions_per_particle=300,
+    # (seed 6: without a remedy this gas collapses after about 130 collisions
+    # per particle; when it collapses is chaotic, so the budgets leave margin)
+    o = run_stability(cooling_box(500, 0.3, 0.3, method, param, seed=6), collisions_per_particle=300,
                       chunks=5, max_wall_seconds=8)
     assert o.status == "ok", o.error
     assert o.collisions_per_particle >= 299
 
 
 def test_run_stability_records_a_collapse():
-    o = run_stability(cooling_box(500, 0.3, 0.3, "plain", seed=1), collisions_per_particle=300, chunks=5)
+    o = run_stability(cooling_box(500, 0.3, 0.3, "plain", seed=6), collisions_per_particle=1000, chunks=5)
     assert o.status == "collapse"
     assert o.collapse_time > 0 and o.particles
     assert o.to_row()["status"] == "collapse"
