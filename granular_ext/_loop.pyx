@@ -279,6 +279,7 @@ cdef class Engine:
     # per axis and coordinate: the 3 neighbour coordinates, the layer below
     # and the layer above (AxisList NB[3 (axb[k] + c) + 0, 1, 2])
     cdef AxisList* NB
+    cdef AxisList* NBa[3]  # axis k's part of NB: NBa[k][3 c + which]
     cdef object _CT, _CD
     cdef double* CT       # under gravity, per particle: each axis's next crossing time
     cdef signed char* CD  # and its direction code (4 slots per particle)
@@ -517,11 +518,13 @@ cdef class Engine:
                         row[L, 4] = part * mul
         self._nbt = t
         self.NB = <AxisList*>cnp.PyArray_DATA(self._nbt)
+        for k in range(3):
+            self.NBa[k] = self.NB + 3 * self.axb[k]
 
     cdef inline AxisList* _nb(self, int k, int c, int which) noexcept:
         """Axis k's neighbour list at coordinate c: 0 all three, 1 the layer
         below, 2 the layer above."""
-        return &self.NB[3 * (self.axb[k] + c) + which]
+        return self.NBa[k] + (3 * <Py_ssize_t>c + which)
 
     def _boundary_masks(self, double rmax):
         """Per cell, the bit mask of the boundaries a sphere (radius <= rmax)
