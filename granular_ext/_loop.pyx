@@ -104,7 +104,7 @@ cdef struct HEnt:
 EV_DTYPE = np.dtype([("pt", "f8"), ("pt2", "f8"), ("bt", "f8"), ("ct", "f8"), ("pc", "i8"),
                      ("pc2", "i8"), ("pj", "i4"), ("pj2", "i4"), ("bk", "i4"), ("bre", "i2"),
                      ("cd", "i2")])
-HEAP_DTYPE = np.dtype([("k", "f8"), ("i", "i4"), ("pad", "i4")])
+CALENDAR_DTYPE = np.dtype([("k", "f8"), ("i", "i4"), ("pad", "i4")])
 
 # event types
 cdef enum:
@@ -275,11 +275,9 @@ cdef class Engine:
     cdef object _ci, _nbt
     cdef int* ci          # linear cell index per particle (derived from cc)
     cdef int stride[3]
-    cdef int axb[3]
-    # per axis and coordinate: the 3 neighbour coordinates, the layer below
-    # and the layer above (AxisList NB[3 (axb[k] + c) + 0, 1, 2])
-    cdef AxisList* NB
-    cdef AxisList* NBa[3]  # axis k's part of NB: NBa[k][3 c + which]
+    # per axis k and coordinate c: the 3 neighbour coordinates, the layer
+    # below and the layer above (AxisList NBa[k][3 c + 0, 1, 2], in _nbt)
+    cdef AxisList* NBa[3]
     cdef object _CT, _CD
     cdef double* CT       # under gravity, per particle: each axis's next crossing time
     cdef signed char* CD  # and its direction code (4 slots per particle)
@@ -397,7 +395,7 @@ cdef class Engine:
         while (1 << (2 * self.TD)) < max(self.N, 1):
             self.TD += 1
         self.TB = ((1 << (2 * self.TD)) - 1) // 3
-        self._H = _aligned(self.TB + (1 << (2 * self.TD)), HEAP_DTYPE, lead=3)
+        self._H = _aligned(self.TB + (1 << (2 * self.TD)), CALENDAR_DTYPE, lead=3)
         self._H["k"] = INFINITY
         self._H["i"] = -1
         self.H = <HEnt*>cnp.PyArray_DATA(self._H)
@@ -482,18 +480,16 @@ cdef class Engine:
         every axis k and cell coordinate c, the coordinates c - 1, c, c + 1
         that exist (wrapped on a periodic axis, with the image code of the
         wrap), and the layers c - 1 and c + 1 alone (a crossing's new layer)."""
+        cdef AxisList* base
         self.stride[0] = 1
         self.stride[1] = self.nc[0]
         self.stride[2] = self.nc[0] * self.nc[1]
-        self.axb[0] = 0
-        self.axb[1] = self.nc[0]
-        self.axb[2] = self.nc[0] + self.nc[1]
-        total = self.nc[0] + self.nc[1] + self.nc[2]
-        t = np.zeros((total, 3, 8), dtype=np.int32)
+        axb = (0, self.nc[0], self.nc[0] + self.nc[1])     # each axis's first row
+        t = np.zeros((self.nc[0] + self.nc[1] + self.nc[2], 3, 8), dtype=np.int32)
         for k in range(3):
             nk, st, mul, per = self.nc[k], self.stride[k], (1, 3, 9)[k], self.per[k]
             for c in range(nk):
-                row = t[self.axb[k] + c]
+                row = t[axb[k] + c]
                 for d in (-1, 0, 1):
                     j = c + d
                     part = 1
@@ -517,9 +513,9 @@ cdef class Engine:
                         row[L, 1] = j * st
                         row[L, 4] = part * mul
         self._nbt = t
-        self.NB = <AxisList*>cnp.PyArray_DATA(self._nbt)
+        base = <AxisList*>cnp.PyArray_DATA(self._nbt)
         for k in range(3):
-            self.NBa[k] = self.NB + 3 * self.axb[k]
+            self.NBa[k] = base + 3 * <int>axb[k]
 
     cdef inline AxisList* _nb(self, int k, int c, int which) noexcept:
         """Axis k's neighbour list at coordinate c: 0 all three, 1 the layer
@@ -580,25 +576,33 @@ cdef class Engine:
         return np.array(self._bmask, copy=True)
 
     # -------------------------------------------------------------- calendar
-    def _build_calendar(self):
-        """The whole winner tree from the particles' candidate events (each
-        leaf keyed by the earliest): a pure function of the keys, so a
-        restored or renumbered state gets exactly the tree it had."""
-        H = self._H
+    def _calendar_from_events(self):
+        """The winner tree that the particles' candidate events define (a new
+        array): each leaf keyed by its particle's earliest candidate, each
+        node the leftmost earliest of its four children."""
+        H = np.array(self._H, copy=True)
         E = self._E
-        leaves = H[self.TB:self.TB + (1 << (2 * self.TD))]
+        n = 1 << (2 * self.TD)
+        leaves = H[self.TB:self.TB + n]
         leaves["k"] = INFINITY
         leaves["i"] = -1
         if self.N:
             leaves["k"][:self.N] = np.minimum(np.minimum(E["pt"], E["bt"]), E["ct"])
             leaves["i"][:self.N] = np.arange(self.N, dtype=np.int32)
-        lo, n = self.TB, (1 << (2 * self.TD))
+        lo = self.TB
         while n > 1:
             kids = H[lo:lo + n].reshape(n // 4, 4)
             w = np.argmin(kids["k"], axis=1)           # the first on ties, as argmin4
             up = (lo - 1) // 4
             H[up:up + n // 4] = kids[np.arange(n // 4), w]
             lo, n = up, n // 4
+        return H
+
+    def _build_calendar(self):
+        """The whole winner tree from the candidate events: a pure function of
+        the keys, so a restored or renumbered state gets exactly the tree it
+        had."""
+        self._H[...] = self._calendar_from_events()
 
     cdef inline void _schedule(self, int i) noexcept:
         """Key i's leaf by its earliest candidate event and replay the
@@ -710,39 +714,38 @@ cdef class Engine:
         crossing is kept (CT, CD), so that a crossing re-predicts only the
         axis it crossed (_cross_cell); in straight flight (no gravity: no
         cache) the three axes cost a division each."""
-        cdef Particle* q = &self.P[i]
-        cdef double best = INFINITY, tau, v, x, lo
-        cdef int k, c, best_dir = -1
-        cdef bint inner_hi, inner_lo
+        cdef double best = INFINITY, tau
+        cdef int k, d, best_dir = -1
         if self.axis_cache:
             for k in range(3):
                 self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
             self._crossing_from_axes(i)
             return
         for k in range(3):
-            c = self.cc[3 * i + k]
-            inner_hi = c < self.nc[k] - 1 or self.per[k]
-            inner_lo = c > 0 or self.per[k]
-            lo = self.clo[k] + c * self.cl[k]
-            x = q.p[k]
-            v = q.v[k]
-            # straight flight: only the face ahead can be crossed
-            if v > 0.0 and inner_hi:
-                tau = (lo + self.cl[k] - x) / v
-                if tau < 0.0:
-                    tau = 0.0
-                if tau < best:
-                    best = tau
-                    best_dir = 2 * k + 1
-            elif v < 0.0 and inner_lo:
-                tau = (x - lo) / (-v)
-                if tau < 0.0:
-                    tau = 0.0
-                if tau < best:
-                    best = tau
-                    best_dir = 2 * k
-        self.E[i].ct = q.t + best
+            tau = self._flat_crossing(i, k, &d)
+            if tau < best:
+                best = tau
+                best_dir = d
+        self.E[i].ct = self.P[i].t + best
         self.E[i].cd = best_dir
+
+    cdef inline double _flat_crossing(self, int i, int k, int* dirk) noexcept:
+        """Straight flight along axis k: time until i crosses the face ahead
+        (relative, at least 0), INFINITY if none; dirk = 2k (down) or 2k + 1
+        (up), -1 if none."""
+        cdef Particle* q = &self.P[i]
+        cdef int c = self.cc[3 * i + k]
+        cdef double lo = self.clo[k] + c * self.cl[k], x = q.p[k], v = q.v[k], tau
+        dirk[0] = -1
+        if v > 0.0 and (c < self.nc[k] - 1 or self.per[k]):
+            tau = (lo + self.cl[k] - x) / v
+            dirk[0] = 2 * k + 1
+        elif v < 0.0 and (c > 0 or self.per[k]):
+            tau = (x - lo) / (-v)
+            dirk[0] = 2 * k
+        else:
+            return INFINITY
+        return tau if tau > 0.0 else 0.0
 
     cdef inline double _axis_crossing(self, int i, int k, signed char* dirk) noexcept:
         """Absolute time of i's next crossing of a face normal to axis k,
@@ -760,14 +763,7 @@ cdef class Engine:
         v = q.v[k]
         a = 0.5 * self.g[k]
         if a == 0.0:
-            if v > 0.0 and inner_hi:
-                tau = (lo + self.cl[k] - x) / v
-                best = tau if tau > 0.0 else 0.0
-                d = 2 * k + 1
-            elif v < 0.0 and inner_lo:
-                tau = (x - lo) / (-v)
-                best = tau if tau > 0.0 else 0.0
-                d = 2 * k
+            best = self._flat_crossing(i, k, &d)
         else:
             # A sphere on a face, moving out but turned back by gravity within
             # less than the clock's resolution, does not cross it (it would
@@ -1611,22 +1607,7 @@ cdef class Engine:
         self._build_calendar()
 
     def check_calendar(self):
-        """Debug: verify the winner tree: every leaf keyed by its particle's
-        earliest candidate, every node the leftmost earliest of its children."""
-        H = self._H
-        n = (1 << (2 * self.TD))
-        leaves = H[self.TB:self.TB + n]
-        keys = np.minimum(np.minimum(self._E["pt"], self._E["bt"]), self._E["ct"])
-        if not (np.array_equal(leaves["k"][:self.N], keys)
-                and np.array_equal(leaves["i"][:self.N], np.arange(self.N))
-                and np.all(leaves["k"][self.N:] == INFINITY)):
-            return False
-        lo = self.TB
-        while n > 1:
-            kids = H[lo:lo + n].reshape(n // 4, 4)
-            w = kids[np.arange(n // 4), np.argmin(kids["k"], axis=1)]
-            up = (lo - 1) // 4
-            if not np.array_equal(H[up:up + n // 4], w):
-                return False
-            lo, n = up, n // 4
-        return True
+        """Debug: whether the tree kept up by the event loop's updates is the
+        one its candidate events define (every leaf keyed by its particle's
+        earliest candidate, every node the leftmost earliest of its children)."""
+        return bool(np.array_equal(self._H, self._calendar_from_events()))
