@@ -95,6 +95,17 @@ cdef struct AxisList:
     int code[3]
     int pad
 
+# the walks and the candidate pass come in two compiled copies: for a
+# container with a periodic axis (image codes per cell) and for a closed one
+# (every code CENTRE: no codes kept, no shifts added)
+cdef struct Closed:
+    char unused
+cdef struct Periodic:
+    char unused
+ctypedef fused Images:
+    Closed
+    Periodic
+
 # a calendar node: key and particle side by side
 cdef struct HEnt:
     double k
@@ -161,6 +172,7 @@ PREFETCH_MIN_N = max(1024, L2_CACHE_BYTES // BYTES_PER_PARTICLE) if L2_CACHE_BYT
 cdef enum:
     NL_SHIFT = 5
     NL_MASK = 31
+    CENTRE = 13     # the code of no shift (1 + 3 + 9)
 
 # the most particles that packing allows
 MAX_PARTICLES = (1 << (31 - NL_SHIFT)) - 1
@@ -267,6 +279,7 @@ cdef class Engine:
     cdef double cl[3]
     cdef double box[3]
     cdef bint per[3]
+    cdef bint any_per     # some axis is periodic (else every image code is CENTRE)
     cdef object _head, _cnext, _cprev, _cc
     cdef int* head
     cdef int* cnext
@@ -371,6 +384,7 @@ cdef class Engine:
             self.per[k] = bool(periodic[k])
             self.box[k] = float(box[k])
         self.has_g = self.g[0] != 0.0 or self.g[1] != 0.0 or self.g[2] != 0.0
+        self.any_per = self.per[0] or self.per[1] or self.per[2]
         ncells = self.nc[0] * self.nc[1] * self.nc[2]
         self._head = np.full(ncells, -1, dtype=np.int32)
         self._cnext = _aligned(self.N, np.int32, -1)
@@ -803,32 +817,37 @@ cdef class Engine:
 
     # ------------------------------------------------------------ prediction
     cdef inline void _walk_start(self, CellWalk* cw, AxisList* X, AxisList* Y,
-                                 AxisList* Z) noexcept:
+                                 AxisList* Z, Images mode) noexcept:
         """Start a walk over the cells X x Y x Z (per-axis lists of the
         neighbour tables).  The cells' lists are walked side by side, one
         member of each per round, so that their loads are independent
-        (memory-level parallelism)."""
-        cdef int u, w, z, j, cz, cy
+        (memory-level parallelism).  Without periodic axes (per a constant
+        Closed) no image codes are kept: all are CENTRE."""
+        cdef int u, w, z, j, cz = 0, cy = 0
         cdef Py_ssize_t n = 0, base_z       # (a local count: the stores below
         cdef int* row                       # cannot alias it)
         cdef int* head = self.head
         for z in range(Z.n):
             base_z = Z.off[z]
-            cz = Z.code[z]
+            if Images is Periodic:
+                cz = Z.code[z]
             for w in range(Y.n):
                 row = head + base_z + Y.off[w]
-                cy = cz + Y.code[w]
+                if Images is Periodic:
+                    cy = cz + Y.code[w]
                 for u in range(X.n):
                     j = row[X.off[u]]
                     cw.C[n] = j
-                    cw.CE[n] = cy + X.code[u]
+                    if Images is Periodic:
+                        cw.CE[n] = cy + X.code[u]
                     n += (j >= 0)
         cw.nact = <int>n
         cw.q = 0
         cw.k2 = 0
 
-    cdef inline int _walk_next(self, CellWalk* cw, int* code) noexcept:
-        """The next particle of the walk (its image code in code), -1 at the end."""
+    cdef inline int _walk_next(self, CellWalk* cw, int* code, Images mode) noexcept:
+        """The next particle of the walk (its image code in code, CENTRE
+        without periodic axes), -1 at the end."""
         cdef int j, nj
         while cw.q >= cw.nact:
             if cw.k2 == 0:
@@ -837,11 +856,15 @@ cdef class Engine:
             cw.q = 0
             cw.k2 = 0
         j = cw.C[cw.q]
-        code[0] = cw.CE[cw.q]
+        if Images is Periodic:
+            code[0] = cw.CE[cw.q]
+        else:
+            code[0] = CENTRE
         cw.q += 1
         nj = self.cnext[j]
         cw.C[cw.k2] = nj
-        cw.CE[cw.k2] = code[0]
+        if Images is Periodic:
+            cw.CE[cw.k2] = code[0]
         cw.k2 += (nj >= 0)
         return j
 
@@ -850,15 +873,27 @@ cdef class Engine:
         """Earliest two pair collisions of i with the particles of the cells
         X x Y x Z: gather the candidates (with their image codes), then
         evaluate them in blocks (see _candidates).  Returns whether any cell
-        held a particle (a dilute gas's new layer of cells is often empty)."""
+        held a particle (a dilute gas's new layer of cells is often empty).
+        A container without periodic axes (the cylinder) takes a copy of the
+        walk and the candidate pass without image codes."""
+        cdef Periodic periodic
+        cdef Closed closed
+        periodic.unused = closed.unused = 0     # (tags: only their types matter)
+        if self.any_per:
+            return self._scan_cells_as(i, X, Y, Z, best, partner, best2, partner2, periodic)
+        return self._scan_cells_as(i, X, Y, Z, best, partner, best2, partner2, closed)
+
+    cdef inline int _scan_cells_as(self, int i, AxisList* X, AxisList* Y, AxisList* Z,
+                                   double* best, int* partner, double* best2, int* partner2,
+                                   Images mode) noexcept:
         cdef int L[64]
         cdef int j, code, m = 0
         cdef CellWalk cw
-        self._walk_start(&cw, X, Y, Z)
+        self._walk_start(&cw, X, Y, Z, mode)
         if cw.nact == 0:
             return 0
         while True:
-            j = self._walk_next(&cw, &code)
+            j = self._walk_next(&cw, &code, mode)
             if j < 0:
                 break
             if j != i:
@@ -866,10 +901,10 @@ cdef class Engine:
                 L[m] = (j << NL_SHIFT) | code
                 m += 1
                 if m == 64:
-                    self._candidates(i, L, m, best, partner, best2, partner2)
+                    self._candidates(i, L, m, best, partner, best2, partner2, mode)
                     m = 0
         if m:
-            self._candidates(i, L, m, best, partner, best2, partner2)
+            self._candidates(i, L, m, best, partner, best2, partner2, mode)
         return 1
 
     cdef int _predict_boundaries(self, int i) except -1:
@@ -974,10 +1009,12 @@ cdef class Engine:
         cdef double* Xi = &self.X0[3 * i]
         cdef double* Xj
         cdef CellWalk cw
+        cdef Periodic codes     # (the tables' codes: CENTRE throughout in a closed container)
+        codes.unused = 0
         self._walk_start(&cw, self._nb(0, self.cc[3 * i], 0), self._nb(1, self.cc[3 * i + 1], 0),
-                         self._nb(2, self.cc[3 * i + 2], 0))
+                         self._nb(2, self.cc[3 * i + 2], 0), codes)
         while True:
-            j = self._walk_next(&cw, &code)
+            j = self._walk_next(&cw, &code, codes)
             if j < 0:
                 break
             if j != i and (not only_higher or j > i):
@@ -1022,6 +1059,8 @@ cdef class Engine:
         list row is evaluated in place, 64 entries at a time."""
         cdef int* row = &self.nl[i * self.K]
         cdef int n = self.nn[i], k, m, start = 0
+        cdef Periodic codes     # (the entries carry their codes)
+        codes.unused = 0
         if self.prefetch_next:
             # large scenes: start loading every candidate's record first
             for k in range(n):
@@ -1030,11 +1069,11 @@ cdef class Engine:
             m = n - start
             if m > 64:
                 m = 64
-            self._candidates(i, row + start, m, best, partner, best2, partner2)
+            self._candidates(i, row + start, m, best, partner, best2, partner2, codes)
             start += m
 
     cdef inline void _candidates(self, int i, const int* L, int m, double* best, int* partner,
-                          double* best2, int* partner2) noexcept:
+                                 double* best2, int* partner2, Images mode) noexcept:
         """Fold the candidates L[k] = (j << NL_SHIFT) | periodic image code
         (at most 64) into the two earliest pair collisions of i.
 
@@ -1066,9 +1105,14 @@ cdef class Engine:
                 b = &P[e >> NL_SHIFT]
                 e = e & NL_MASK
                 dt = T - b.t
-                dx = ax - self.shv[e][0] - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
-                dy = ay - self.shv[e][1] - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
-                dz = az - self.shv[e][2] - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
+                if Images is Periodic:
+                    dx = ax - self.shv[e][0] - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
+                    dy = ay - self.shv[e][1] - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
+                    dz = az - self.shv[e][2] - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
+                else:       # (x - 0.0 is x: the same rounding as with the shift)
+                    dx = ax - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
+                    dy = ay - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
+                    dz = az - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
                 dvx = avx - (b.v[0] + gx * dt)
                 dvy = avy - (b.v[1] + gy * dt)
                 dvz = avz - (b.v[2] + gz * dt)
@@ -1088,9 +1132,14 @@ cdef class Engine:
                 # the separation and relative velocity negated (b - a: exactly
                 # -(a - b) in IEEE arithmetic, and their products unchanged),
                 # which saves the register copies of a's coordinates
-                dx = (b.p[0] + b.v[0] * dt) - (ax - self.shv[e][0])
-                dy = (b.p[1] + b.v[1] * dt) - (ay - self.shv[e][1])
-                dz = (b.p[2] + b.v[2] * dt) - (az - self.shv[e][2])
+                if Images is Periodic:
+                    dx = (b.p[0] + b.v[0] * dt) - (ax - self.shv[e][0])
+                    dy = (b.p[1] + b.v[1] * dt) - (ay - self.shv[e][1])
+                    dz = (b.p[2] + b.v[2] * dt) - (az - self.shv[e][2])
+                else:
+                    dx = (b.p[0] + b.v[0] * dt) - ax
+                    dy = (b.p[1] + b.v[1] * dt) - ay
+                    dz = (b.p[2] + b.v[2] * dt) - az
                 dvx = b.v[0] - avx
                 dvy = b.v[1] - avy
                 dvz = b.v[2] - avz

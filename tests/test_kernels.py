@@ -366,15 +366,19 @@ def rounding(t, tc, x, v, g=0.0):
 
 
 def check_prediction(gap, t, tc, horizon, tol, n=20001, root_tol=None):
-    """gap(times) -> array.  tc: predicted absolute contact time (inf = never)."""
-    end = tc if math.isfinite(tc) else t + horizon
+    """gap(times) -> array.  tc: predicted absolute contact time (inf = never).
+    A contact too far ahead for its gap to be evaluated in floating point (a
+    normal gravity component of 1e-195 brings a sphere back after 1e195 s:
+    g dt^2 overflows) is checked only for no contact within the horizon."""
+    far = math.isfinite(tc) and tc - t > 1e100
+    end = tc if math.isfinite(tc) and not far else t + horizon
     if end > t:
         ts = np.linspace(t, end, n)
-        if math.isfinite(tc):
+        if math.isfinite(tc) and not far:
             ts = ts[:-1]
         gs = gap(ts)
         assert gs.min() >= -tol, f"missed an earlier contact: gap {gs.min()!r} at t = {ts[gs.argmin()]!r}"
-    if math.isfinite(tc):
+    if math.isfinite(tc) and not far:
         g_c = float(gap(np.array([tc]))[0])
         rt = tol if root_tol is None else root_tol
         assert -tol <= g_c <= rt, f"gap at the declared contact: {g_c!r}"
