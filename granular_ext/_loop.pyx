@@ -42,6 +42,7 @@ cnp.import_array()
 
 cdef extern from *:
     void prefetch "__builtin_prefetch" (const void* addr) noexcept nogil
+    int ctz64 "__builtin_ctzll" (unsigned long long x) noexcept nogil
 
 # index (0..3) of the smallest of four keys, the first one on ties, as a
 # tournament of selects the compiler can turn into conditional moves
@@ -57,6 +58,18 @@ cdef extern from *:
     }
     """
     int argmin4 "granular_argmin4" (double k0, double k1, double k2, double k3) noexcept nogil
+
+# the same for three keys (a particle's three axis crossings)
+cdef extern from *:
+    """
+    static inline int granular_argmin3(double k0, double k1, double k2) {
+        int a = k1 < k0;
+        double ka = a ? k1 : k0;
+        int c = k2 < ka;
+        return a ^ ((a ^ 2) & -c);
+    }
+    """
+    int argmin3 "granular_argmin3" (double k0, double k1, double k2) noexcept nogil
 
 cdef struct Particle:
     double p[3]     # position at local time t
@@ -95,16 +108,26 @@ cdef struct AxisList:
     int code[3]
     int pad
 
-# the walks and the candidate pass come in two compiled copies: for a
-# container with a periodic axis (image codes per cell) and for a closed one
-# (every code CENTRE: no codes kept, no shifts added)
+# the walks and the candidate pass come in three compiled copies (the fused
+# type's members are tags: only their types matter): a container with a
+# periodic axis keeps image codes per cell; in a closed one every code is
+# CENTRE (no codes kept, no shifts added); the vibrated bed is closed, with
+# gravity along z only (no gravity terms along x and y)
 cdef struct Closed:
+    char unused
+cdef struct Bed:
     char unused
 cdef struct Periodic:
     char unused
-ctypedef fused Images:
+ctypedef fused Layout:
     Closed
+    Bed
     Periodic
+
+cdef enum:
+    LAYOUT_CLOSED = 0
+    LAYOUT_BED = 1
+    LAYOUT_PERIODIC = 2
 
 # a calendar node: key and particle side by side
 cdef struct HEnt:
@@ -280,6 +303,7 @@ cdef class Engine:
     cdef double box[3]
     cdef bint per[3]
     cdef bint any_per     # some axis is periodic (else every image code is CENTRE)
+    cdef readonly int layout    # LAYOUT_*: which compiled copy of the walks runs
     cdef object _head, _cnext, _cprev, _cc
     cdef int* head
     cdef int* cnext
@@ -291,6 +315,19 @@ cdef class Engine:
     # per axis k and coordinate c: the 3 neighbour coordinates, the layer
     # below and the layer above (AxisList NBa[k][3 c + 0, 1, 2], in _nbt)
     cdef AxisList* NBa[3]
+    cdef readonly bint bitwalk  # closed container, at most 62 cells along x and y:
+    cdef object _BX, _BY        # walks read the cells' occupancy bits
+    cdef uint64_t* BX     # per (z, y) row (padded by one on each side): bit x + 1 = occupied
+    cdef uint64_t* BY     # per (z, x) row: bit y + 1
+    cdef int bxs, bys     # row strides (ny + 2, nx + 2)
+    cdef int OFF27[27]    # cell offsets of a full walk's bits, by bit
+    cdef int OFF9[3][9]   # and of a crossing's new layer normal to each axis
+    cdef uint64_t* mrow[3]  # per axis k, the three rows of a crossing's new layer:
+    cdef int mlay[3]
+    cdef int moc[3]
+    cdef int moth[3]
+    cdef int mst[3]
+    cdef int msh[3]         # (see _mask9)
     cdef object _CT, _CD
     cdef double* CT       # under gravity, per particle: each axis's next crossing time
     cdef signed char* CD  # and its direction code (4 slots per particle)
@@ -385,6 +422,12 @@ cdef class Engine:
             self.box[k] = float(box[k])
         self.has_g = self.g[0] != 0.0 or self.g[1] != 0.0 or self.g[2] != 0.0
         self.any_per = self.per[0] or self.per[1] or self.per[2]
+        if self.any_per:
+            self.layout = LAYOUT_PERIODIC
+        elif self.g[0] == 0.0 and self.g[1] == 0.0 and self.g[2] != 0.0:
+            self.layout = LAYOUT_BED
+        else:
+            self.layout = LAYOUT_CLOSED
         ncells = self.nc[0] * self.nc[1] * self.nc[2]
         self._head = np.full(ncells, -1, dtype=np.int32)
         self._cnext = _aligned(self.N, np.int32, -1)
@@ -397,6 +440,7 @@ cdef class Engine:
         self._ci = _aligned(self.N, np.int32)
         self.ci = <int*>cnp.PyArray_DATA(self._ci)
         self._build_tables()
+        self._build_occupancy_tables(shell > 0.0)
         self._E = _aligned(self.N, EV_DTYPE)
         for name in ("pt", "pt2", "bt", "ct"):
             self._E[name] = INFINITY
@@ -531,6 +575,100 @@ cdef class Engine:
         for k in range(3):
             self.NBa[k] = base + 3 * <int>axb[k]
 
+    def _build_occupancy_tables(self, bint lists):
+        """The occupancy bitmaps of a closed container's walks (bitwalk):
+        each row of cells along x (and, for crossings along x, along y) is
+        one 64-bit word with a zero bit and a zero row of padding on every
+        side, so a walk gathers its 27 (or a crossing's 9) cells' bits from
+        9 (or 3) words, shifts and masks, and visits only occupied cells, in
+        the order of the table walk.  A dilute gas's cells are mostly empty
+        (the vibrated bed: 2.3 candidates per event from 15 cells)."""
+        cdef int nx = self.nc[0], ny = self.nc[1], nz = self.nc[2], dx, dy, dz
+        self.bitwalk = (not self.any_per) and (not lists) and nx + 2 <= 64 and ny + 2 <= 64
+        self.bxs = ny + 2
+        self.bys = nx + 2
+        if self.bitwalk:
+            self._BX = _aligned((nz + 2) * (ny + 2), np.uint64)
+            self._BY = _aligned((nz + 2) * (nx + 2), np.uint64)
+        else:
+            self._BX = np.zeros(1, dtype=np.uint64)
+            self._BY = np.zeros(1, dtype=np.uint64)
+        self.BX = <uint64_t*>cnp.PyArray_DATA(self._BX)
+        self.BY = <uint64_t*>cnp.PyArray_DATA(self._BY)
+        # the new layer at coordinate L along axis k: rows along y at x = L
+        # (k = 0), along x at y = L (k = 1), along x at z = L (k = 2)
+        self.mrow[0], self.mlay[0], self.moc[0], self.moth[0], self.mst[0], self.msh[0] = \
+            self.BY, 1, 2, self.bys, self.bys, 1
+        self.mrow[1], self.mlay[1], self.moc[1], self.moth[1], self.mst[1], self.msh[1] = \
+            self.BX, 1, 2, self.bxs, self.bxs, 0
+        self.mrow[2], self.mlay[2], self.moc[2], self.moth[2], self.mst[2], self.msh[2] = \
+            self.BX, self.bxs, 1, 1, 1, 0
+        for dz in range(3):
+            for dy in range(3):
+                for dx in range(3):
+                    self.OFF27[9 * dz + 3 * dy + dx] = (dx - 1) + nx * ((dy - 1) + ny * (dz - 1))
+        for dz in range(3):         # bit 3 a + b: a along the slower axis, b the faster
+            for dy in range(3):
+                self.OFF9[0][3 * dz + dy] = nx * ((dy - 1) + ny * (dz - 1))     # x: (z, y)
+                self.OFF9[1][3 * dz + dy] = (dy - 1) + nx * ny * (dz - 1)       # y: (z, x)
+                self.OFF9[2][3 * dz + dy] = (dy - 1) + nx * (dz - 1)            # z: (y, x)
+
+    def _build_occupancy(self):
+        """Both bitmaps from the cell heads (after a restore or renumbering)."""
+        if not self.bitwalk:
+            return
+        nx, ny, nz = self.nc[0], self.nc[1], self.nc[2]
+        occ = (self._head >= 0).reshape(nz, ny, nx).astype(np.uint64)
+        bx = np.zeros((nz + 2, ny + 2), dtype=np.uint64)
+        by = np.zeros((nz + 2, nx + 2), dtype=np.uint64)
+        bx[1:-1, 1:-1] = (occ << (np.arange(nx, dtype=np.uint64) + np.uint64(1))).sum(axis=2, dtype=np.uint64)
+        by[1:-1, 1:-1] = (occ << (np.arange(ny, dtype=np.uint64)[:, None] + np.uint64(1))).sum(axis=1, dtype=np.uint64)
+        self._BX[...] = bx.ravel()
+        self._BY[...] = by.ravel()
+
+    def check_occupancy(self):
+        """Whether the occupancy bitmaps agree with the cell lists (tests)."""
+        if not self.bitwalk:
+            return True
+        bx, by = self._BX.copy(), self._BY.copy()
+        self._build_occupancy()
+        ok = np.array_equal(bx, self._BX) and np.array_equal(by, self._BY)
+        self._BX[...] = bx
+        self._BY[...] = by
+        return bool(ok)
+
+    cdef inline void _occupancy_set(self, int i) noexcept:
+        cdef int* c = &self.cc[3 * i]
+        self.BX[(c[2] + 1) * self.bxs + c[1] + 1] |= (<uint64_t>1) << (c[0] + 1)
+        self.BY[(c[2] + 1) * self.bys + c[0] + 1] |= (<uint64_t>1) << (c[1] + 1)
+
+    cdef inline void _occupancy_clear(self, int i) noexcept:
+        """Clear i's cell's bits if the cell is now empty (without a branch)."""
+        cdef int* c = &self.cc[3 * i]
+        cdef uint64_t empty = self.head[self.ci[i]] < 0
+        self.BX[(c[2] + 1) * self.bxs + c[1] + 1] &= ~(empty << (c[0] + 1))
+        self.BY[(c[2] + 1) * self.bys + c[0] + 1] &= ~(empty << (c[1] + 1))
+
+    cdef inline uint64_t _mask27(self, int i) noexcept:
+        """The occupancy bits of the 27 cells around i's, bit 9 dz + 3 dy + dx."""
+        cdef int* c = &self.cc[3 * i]
+        cdef uint64_t* r = self.BX + c[2] * self.bxs + c[1]     # row (z - 1, y - 1)
+        cdef int sh = c[0], s = self.bxs
+        return (((r[0] >> sh) & 7) | (((r[1] >> sh) & 7) << 3) | (((r[2] >> sh) & 7) << 6)
+                | (((r[s] >> sh) & 7) << 9) | (((r[s + 1] >> sh) & 7) << 12)
+                | (((r[s + 2] >> sh) & 7) << 15) | (((r[2 * s] >> sh) & 7) << 18)
+                | (((r[2 * s + 1] >> sh) & 7) << 21) | (((r[2 * s + 2] >> sh) & 7) << 24))
+
+    cdef inline uint64_t _mask9(self, int i, int k, int layer) noexcept:
+        """The occupancy bits of the 9 cells of the layer at coordinate layer
+        along axis k, around i's cell along the other two (bit 3 a + b, see
+        OFF9); 0 if layer is outside the grid (the padding)."""
+        cdef int* c = &self.cc[3 * i]
+        # (by tables, not branches: the crossed axis is random)
+        cdef uint64_t* r = self.mrow[k] + (layer + 1) * self.mlay[k] + c[self.moc[k]] * self.moth[k]
+        cdef int s = self.mst[k], sh = c[self.msh[k]]
+        return ((r[0] >> sh) & 7) | (((r[s] >> sh) & 7) << 3) | (((r[2 * s] >> sh) & 7) << 6)
+
     cdef inline AxisList* _nb(self, int k, int c, int which) noexcept:
         """Axis k's neighbour list at coordinate c: 0 all three, 1 the layer
         below, 2 the layer above."""
@@ -569,6 +707,22 @@ cdef class Engine:
                                  f"one boolean per box, ({ncells},), is required")
             mask[near] |= np.uint64(1 << kb)
         return mask
+
+    def set_bitwalk(self, bint on):
+        """Walk the cells by their occupancy bits (the default where
+        possible) or by the neighbour tables (tests: both give the same
+        walks in the same order, so the same trajectory bit for bit)."""
+        if on and not self._bitwalk_possible():
+            raise ValueError("bitwalk: only for a closed container (no periodic axis) of at most "
+                             "62 cells along x and along y, without neighbour lists")
+        if on and not self.bitwalk:
+            self._build_occupancy_tables(self.use_nl)
+            self._build_occupancy()
+        self.bitwalk = on
+
+    def _bitwalk_possible(self):
+        return (not self.any_per) and (not self.use_nl) and self.nc[0] + 2 <= 64 \
+            and self.nc[1] + 2 <= 64
 
     def set_boundary_culling(self, bint on):
         """Switch the per-cell culling of boundary predictions on (the
@@ -712,6 +866,8 @@ cdef class Engine:
         if h >= 0:
             self.cprev[h] = i
         self.head[c] = i
+        if self.bitwalk:
+            self._occupancy_set(i)
 
     cdef inline void _unlink(self, int i) noexcept:
         cdef int nx = self.cnext[i]
@@ -722,6 +878,8 @@ cdef class Engine:
             self.head[self.ci[i]] = nx
         if nx >= 0:
             self.cprev[nx] = pv
+        if self.bitwalk:
+            self._occupancy_clear(i)
 
     cdef void _predict_crossing(self, int i) noexcept:
         """i's next cell crossing (E[i].ct, cd).  Under gravity each axis's
@@ -803,21 +961,13 @@ cdef class Engine:
         """E[i].ct, cd: the earliest of the stored per-axis crossings (the
         first axis on ties)."""
         cdef double* ct = &self.CT[4 * i]
-        cdef signed char* cd = &self.CD[4 * i]
-        cdef double best = ct[0]
-        cdef int k = 0
-        if ct[1] < best:
-            best = ct[1]
-            k = 1
-        if ct[2] < best:
-            best = ct[2]
-            k = 2
-        self.E[i].ct = best
-        self.E[i].cd = cd[k]
+        cdef int k = argmin3(ct[0], ct[1], ct[2])      # (no branch: the axes are random)
+        self.E[i].ct = ct[k]
+        self.E[i].cd = self.CD[4 * i + k]
 
     # ------------------------------------------------------------ prediction
     cdef inline void _walk_start(self, CellWalk* cw, AxisList* X, AxisList* Y,
-                                 AxisList* Z, Images mode) noexcept:
+                                 AxisList* Z, Layout mode) noexcept:
         """Start a walk over the cells X x Y x Z (per-axis lists of the
         neighbour tables).  The cells' lists are walked side by side, one
         member of each per round, so that their loads are independent
@@ -829,23 +979,23 @@ cdef class Engine:
         cdef int* head = self.head
         for z in range(Z.n):
             base_z = Z.off[z]
-            if Images is Periodic:
+            if Layout is Periodic:
                 cz = Z.code[z]
             for w in range(Y.n):
                 row = head + base_z + Y.off[w]
-                if Images is Periodic:
+                if Layout is Periodic:
                     cy = cz + Y.code[w]
                 for u in range(X.n):
                     j = row[X.off[u]]
                     cw.C[n] = j
-                    if Images is Periodic:
+                    if Layout is Periodic:
                         cw.CE[n] = cy + X.code[u]
                     n += (j >= 0)
         cw.nact = <int>n
         cw.q = 0
         cw.k2 = 0
 
-    cdef inline int _walk_next(self, CellWalk* cw, int* code, Images mode) noexcept:
+    cdef inline int _walk_next(self, CellWalk* cw, int* code, Layout mode) noexcept:
         """The next particle of the walk (its image code in code, CENTRE
         without periodic axes), -1 at the end."""
         cdef int j, nj
@@ -856,56 +1006,92 @@ cdef class Engine:
             cw.q = 0
             cw.k2 = 0
         j = cw.C[cw.q]
-        if Images is Periodic:
+        if Layout is Periodic:
             code[0] = cw.CE[cw.q]
         else:
             code[0] = CENTRE
         cw.q += 1
         nj = self.cnext[j]
         cw.C[cw.k2] = nj
-        if Images is Periodic:
+        if Layout is Periodic:
             cw.CE[cw.k2] = code[0]
         cw.k2 += (nj >= 0)
         return j
 
-    cdef int _scan_cells(self, int i, AxisList* X, AxisList* Y, AxisList* Z, double* best,
+    cdef inline int _scan_cells(self, int i, AxisList* X, AxisList* Y, AxisList* Z, double* best,
                          int* partner, double* best2, int* partner2) noexcept:
         """Earliest two pair collisions of i with the particles of the cells
         X x Y x Z: gather the candidates (with their image codes), then
         evaluate them in blocks (see _candidates).  Returns whether any cell
         held a particle (a dilute gas's new layer of cells is often empty).
-        A container without periodic axes (the cylinder) takes a copy of the
-        walk and the candidate pass without image codes."""
+        The walk and the candidate pass are compiled for each Layout."""
         cdef Periodic periodic
+        cdef Bed bed
         cdef Closed closed
-        periodic.unused = closed.unused = 0     # (tags: only their types matter)
-        if self.any_per:
+        periodic.unused = bed.unused = closed.unused = 0
+        if self.layout == LAYOUT_BED:
+            return self._scan_cells_as(i, X, Y, Z, best, partner, best2, partner2, bed)
+        if self.layout == LAYOUT_PERIODIC:
             return self._scan_cells_as(i, X, Y, Z, best, partner, best2, partner2, periodic)
         return self._scan_cells_as(i, X, Y, Z, best, partner, best2, partner2, closed)
 
     cdef inline int _scan_cells_as(self, int i, AxisList* X, AxisList* Y, AxisList* Z,
                                    double* best, int* partner, double* best2, int* partner2,
-                                   Images mode) noexcept:
-        cdef int L[64]
-        cdef int j, code, m = 0
+                                   Layout mode) noexcept:
         cdef CellWalk cw
         self._walk_start(&cw, X, Y, Z, mode)
         if cw.nact == 0:
             return 0
+        self._scan_walk(i, &cw, best, partner, best2, partner2, mode)
+        return 1
+
+    cdef inline void _scan_bits(self, int i, uint64_t mask, int base, const int* OFF,
+                                double* best, int* partner, double* best2,
+                                int* partner2) noexcept:
+        """_scan_cells for bitwalk: the occupied cells base + OFF[b] of the
+        set bits b of mask (not 0)."""
+        cdef Bed bed
+        cdef Closed closed
+        cdef CellWalk cw
+        bed.unused = closed.unused = 0
+        self._walk_bits(&cw, mask, base, OFF)
+        if self.layout == LAYOUT_BED:
+            self._scan_walk(i, &cw, best, partner, best2, partner2, bed)
+        else:
+            self._scan_walk(i, &cw, best, partner, best2, partner2, closed)
+
+    cdef inline void _walk_bits(self, CellWalk* cw, uint64_t mask, int base,
+                                const int* OFF) noexcept:
+        """Start a walk over the occupied cells base + OFF[b], b the set bits
+        of mask in increasing order (the order of the table walk)."""
+        cdef Py_ssize_t n = 0
+        cdef int* head = self.head + base
+        while mask:
+            cw.C[n] = head[OFF[ctz64(mask)]]
+            n += 1
+            mask &= mask - 1
+        cw.nact = <int>n
+        cw.q = 0
+        cw.k2 = 0
+
+    cdef inline void _scan_walk(self, int i, CellWalk* cw, double* best, int* partner,
+                                double* best2, int* partner2, Layout mode) noexcept:
+        """Fold the particles of a started walk (but i) into i's two earliest
+        pair collisions, in blocks of 64 (see _candidates)."""
+        cdef int L[64]
+        cdef int j, code, m = 0
         while True:
-            j = self._walk_next(&cw, &code, mode)
+            j = self._walk_next(cw, &code, mode)
             if j < 0:
                 break
-            if j != i:
-                prefetch(&self.P[j])
-                L[m] = (j << NL_SHIFT) | code
-                m += 1
-                if m == 64:
-                    self._candidates(i, L, m, best, partner, best2, partner2, mode)
-                    m = 0
+            prefetch(&self.P[j])
+            L[m] = (j << NL_SHIFT) | code
+            m += (j != i)           # (i itself is overwritten: no branch)
+            if m == 64:
+                self._candidates(i, L, m, best, partner, best2, partner2, mode)
+                m = 0
         if m:
             self._candidates(i, L, m, best, partner, best2, partner2, mode)
-        return 1
 
     cdef int _predict_boundaries(self, int i) except -1:
         cdef Particle* q = &self.P[i]
@@ -938,6 +1124,7 @@ cdef class Engine:
         advanced to it)."""
         cdef int partner = -1, partner2 = -1
         cdef double best = INFINITY, best2 = INFINITY
+        cdef uint64_t mask
         self._advance(i, self.t_now)
         if self.n_bounds:
             self._predict_boundaries(i)     # (without boundaries bt stays infinite)
@@ -956,8 +1143,16 @@ cdef class Engine:
         else:
             self._predict_crossing(i)
             best2 = best
-            self._scan_cells(i, self._nb(0, self.cc[3 * i], 0), self._nb(1, self.cc[3 * i + 1], 0),
-                             self._nb(2, self.cc[3 * i + 2], 0), &best, &partner, &best2, &partner2)
+            if self.bitwalk:
+                mask = self._mask27(i)
+                if mask:
+                    self._scan_bits(i, mask, self.ci[i], self.OFF27, &best, &partner, &best2,
+                                    &partner2)
+            else:
+                self._scan_cells(i, self._nb(0, self.cc[3 * i], 0),
+                                 self._nb(1, self.cc[3 * i + 1], 0),
+                                 self._nb(2, self.cc[3 * i + 2], 0),
+                                 &best, &partner, &best2, &partner2)
         self.E[i].pt = best if partner >= 0 else INFINITY
         self.E[i].pj = partner
         self.E[i].pc = self.ncoll[partner] if partner >= 0 else 0
@@ -1073,7 +1268,7 @@ cdef class Engine:
             start += m
 
     cdef inline void _candidates(self, int i, const int* L, int m, double* best, int* partner,
-                                 double* best2, int* partner2, Images mode) noexcept:
+                                 double* best2, int* partner2, Layout mode) noexcept:
         """Fold the candidates L[k] = (j << NL_SHIFT) | periodic image code
         (at most 64) into the two earliest pair collisions of i.
 
@@ -1098,14 +1293,34 @@ cdef class Engine:
         cdef double B[64]
         cdef double C[64]
         cdef int S[64]
-        # (two copies of the pass: a scene without gravity pays nothing for it)
-        if has_g:
+        # (copies of the pass: a scene without gravity pays nothing for it, the
+        # bed nothing for gravity along x and y)
+        if Layout is Bed:
+            for k in range(m):
+                e = L[k]
+                b = &P[e >> NL_SHIFT]
+                dt = T - b.t
+                # (g_x = g_y = 0: the same values as the general pass's)
+                dx = ax - (b.p[0] + b.v[0] * dt)
+                dy = ay - (b.p[1] + b.v[1] * dt)
+                dz = az - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
+                dvx = avx - b.v[0]
+                dvy = avy - b.v[1]
+                dvz = avz - (b.v[2] + gz * dt)
+                sig = ar + b.r
+                bk = dx * dvx + dy * dvy + dz * dvz
+                ck = dx * dx + dy * dy + dz * dz - sig * sig
+                B[cnt] = bk
+                C[cnt] = ck
+                S[cnt] = k
+                cnt += (bk < 0.0) & (ck <= bk * H2)
+        elif has_g:
             for k in range(m):
                 e = L[k]
                 b = &P[e >> NL_SHIFT]
                 e = e & NL_MASK
                 dt = T - b.t
-                if Images is Periodic:
+                if Layout is Periodic:
                     dx = ax - self.shv[e][0] - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
                     dy = ay - self.shv[e][1] - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
                     dz = az - self.shv[e][2] - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
@@ -1132,7 +1347,7 @@ cdef class Engine:
                 # the separation and relative velocity negated (b - a: exactly
                 # -(a - b) in IEEE arithmetic, and their products unchanged),
                 # which saves the register copies of a's coordinates
-                if Images is Periodic:
+                if Layout is Periodic:
                     dx = (b.p[0] + b.v[0] * dt) - (ax - self.shv[e][0])
                     dy = (b.p[1] + b.v[1] * dt) - (ay - self.shv[e][1])
                     dz = (b.p[2] + b.v[2] * dt) - (az - self.shv[e][2])
@@ -1161,7 +1376,11 @@ cdef class Engine:
                     continue           # certainly not among the two earliest
                 b = &P[j]
                 dt = T - b.t
-                if has_g:
+                if Layout is Bed:
+                    dvx = avx - b.v[0]
+                    dvy = avy - b.v[1]
+                    dvz = avz - (b.v[2] + gz * dt)
+                elif has_g:
                     dvx = avx - (b.v[0] + gx * dt)
                     dvy = avy - (b.v[1] + gy * dt)
                     dvz = avz - (b.v[2] + gz * dt)
@@ -1328,8 +1547,9 @@ cdef class Engine:
         cdef int dirc = self.E[i].cd
         cdef int k = dirc >> 1
         cdef int up = dirc & 1
-        cdef int c, kk
-        cdef uint64_t near_before = 0
+        cdef int c, kk, layer
+        cdef bint found
+        cdef uint64_t near_before = 0, mask
         if self.cull_boundaries:
             near_before = self.bmask[self.ci[i]]
         self._advance(i, T)
@@ -1348,14 +1568,24 @@ cdef class Engine:
         self.n_cell += 1
         if self.cull_boundaries and (self.bmask[self.ci[i]] & ~near_before):
             self._predict_boundaries(i)     # a boundary has come within reach
-        # only the layer of cells that has just become adjacent is new
-        for kk in range(3):
-            A[kk] = self._nb(kk, self.cc[3 * i + kk], 0)
-        A[k] = self._nb(k, c, 2 if up else 1)
-        # merge the new neighbours into the two earliest candidates
+        # only the layer of cells that has just become adjacent is new: merge
+        # its particles into the two earliest candidates
         best, partner = self.E[i].pt, self.E[i].pj
         best2, partner2 = self.E[i].pt2, self.E[i].pj2
-        if A[k].n and self._scan_cells(i, A[0], A[1], A[2], &best, &partner, &best2, &partner2):
+        if self.bitwalk:
+            layer = 2 * c - old         # (a closed axis: no wrap; outside the grid: padding)
+            mask = self._mask9(i, k, layer)
+            found = mask != 0
+            if found:
+                self._scan_bits(i, mask, self.ci[i] + (c - old) * self.stride[k], &self.OFF9[k][0],
+                                &best, &partner, &best2, &partner2)
+        else:
+            for kk in range(3):
+                A[kk] = self._nb(kk, self.cc[3 * i + kk], 0)
+            A[k] = self._nb(k, c, 2 if up else 1)
+            found = A[k].n and self._scan_cells(i, A[0], A[1], A[2], &best, &partner, &best2,
+                                                &partner2)
+        if found:
             if partner != self.E[i].pj or best != self.E[i].pt:
                 if partner2 == self.E[i].pj and best2 == self.E[i].pt:
                     self.E[i].pc2 = self.E[i].pc        # the old earliest became second
@@ -1594,6 +1824,7 @@ cdef class Engine:
         self._head[...] = -1
         for i in range(N):
             self._link(i)
+        self._build_occupancy()
 
     def _update_ci(self):
         """The linear cell index of every particle from its cell coordinates."""
@@ -1645,6 +1876,7 @@ cdef class Engine:
         for k in range(RING_SIZE):
             self.ring[k] = int(st["ring"][k])
         self._update_ci()
+        self._build_occupancy()
         if self.axis_cache and "CT" not in st:
             # each axis's crossing from the stored state (E keeps the stored
             # earliest one, so the calendar stays as it was)

@@ -546,3 +546,44 @@ def test_subnormal_speed_on_a_cell_face_does_not_livelock():
     sim = granular.Simulation(sc)
     sim.run(time=0.1)
     assert sim.time == 0.1
+
+
+def _closed(scene):
+    return scene.evolve(container=Box(scene.container.lengths, periodic=(False, False, False)))
+
+
+@pytest.mark.parametrize("make", [
+    lambda: paper_scene(n1=200, n2=100, seed=3),
+    lambda: paper_scene(n1=200, n2=100, seed=3).evolve(gravity=(0.0, 0.0, 0.0)),
+    lambda: _closed(elastic_box(n=300, eta=0.2)),
+    lambda: _closed(elastic_box(n=300, eta=0.2)).evolve(gravity=(2.0, 0.0, 0.0)),
+])
+def test_occupancy_bitmap_walk_matches_the_table_walk(make):
+    """A closed container walks its cells by their occupancy bits: the same
+    cells in the same order as the neighbour-table walk, so the trajectory
+    is the same bit for bit; the bitmaps follow the cell lists through
+    crossings, renumbering and restore."""
+    a, b = granular.Simulation(make()), granular.Simulation(make())
+    assert a._engine.bitwalk and a._engine.check_occupancy()
+    b._engine.set_bitwalk(False)
+    assert not b._engine.bitwalk
+    for _ in range(3):
+        a.run(events=3000)
+        b.run(events=3000)
+        assert a._engine.check_occupancy()
+    a._engine.reorder()
+    assert a._engine.check_occupancy()
+    a.run(events=3000)
+    b.run(events=3000)
+    _assert_identical(a, b)
+    c = granular.Simulation.from_state(a.scene, copy.deepcopy(a.get_state()))
+    assert c._engine.bitwalk and c._engine.check_occupancy()
+    assert a.counters["cell"] > 1000
+
+
+def test_bitwalk_is_refused_where_it_cannot_apply():
+    sim = granular.Simulation(elastic_box(n=200, eta=0.2), neighbour_list=False)
+    assert not sim._engine.bitwalk                  # periodic axes: image codes
+    with pytest.raises(ValueError, match="closed container"):
+        sim._engine.set_bitwalk(True)
+    assert sim._engine.check_occupancy()
