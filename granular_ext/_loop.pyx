@@ -333,7 +333,8 @@ cdef class Engine:
     cdef signed char* CD  # and its direction code (4 slots per particle)
     cdef readonly bint axis_cache
     cdef object _bmask
-    cdef uint64_t* bmask  # per cell: the boundaries a sphere in it may touch
+    cdef unsigned char* bmask   # per cell: the boundaries a sphere in it may touch (a byte:
+                                # 31 360 cells of the bed in 31 kB, not 250 kB)
     cdef readonly bint cull_boundaries
     # candidate events and the calendar
     cdef object _E, _H
@@ -523,7 +524,7 @@ cdef class Engine:
         self.CT = <double*>cnp.PyArray_DATA(self._CT)
         self.CD = <signed char*>cnp.PyArray_DATA(self._CD)
         self._bmask = self._boundary_masks(float(np.max(radii)) if self.N else 0.0)
-        self.bmask = <uint64_t*>cnp.PyArray_DATA(self._bmask)
+        self.bmask = <unsigned char*>cnp.PyArray_DATA(self._bmask)
         for i in range(self.N):
             self._insert_cell(i)
         if self.use_nl:
@@ -682,12 +683,11 @@ cdef class Engine:
         bit must cross a cell face before it can touch that boundary, so its
         contact is predicted only then (`_cross_cell`).  Off (every bit set)
         with neighbour lists (a particle strays from its cell between list
-        builds) and with more than 64 boundaries."""
+        builds) and with more than 8 boundaries (one byte per cell)."""
         ncells = self.nc[0] * self.nc[1] * self.nc[2]
-        full = np.uint64((1 << self.n_bounds) - 1) if self.n_bounds < 64 else np.uint64(2**64 - 1)
-        self.cull_boundaries = (not self.use_nl) and 0 < self.n_bounds <= 64 and ncells > 1
+        self.cull_boundaries = (not self.use_nl) and 0 < self.n_bounds <= 8 and ncells > 1
         if not self.cull_boundaries:
-            return np.full(max(1, ncells), full, dtype=np.uint64)
+            return np.full(max(1, ncells), 255, dtype=np.uint8)
         idx = np.arange(ncells)
         c = (idx % self.nc[0], (idx // self.nc[0]) % self.nc[1], idx // (self.nc[0] * self.nc[1]))
         lo = np.empty((ncells, 3))
@@ -699,13 +699,13 @@ cdef class Engine:
             if not self.per[k]:
                 lo[c[k] == 0, k] = -INFINITY
                 hi[c[k] == self.nc[k] - 1, k] = INFINITY
-        mask = np.zeros(ncells, dtype=np.uint64)
+        mask = np.zeros(ncells, dtype=np.uint8)
         for kb, b in enumerate(self.bounds):
             near = np.asarray(b.may_touch(lo, hi, rmax), dtype=bool).reshape(-1)
             if near.shape != (ncells,):
                 raise ValueError(f"{type(b).__name__}.may_touch returned shape {near.shape}: "
                                  f"one boolean per box, ({ncells},), is required")
-            mask[near] |= np.uint64(1 << kb)
+            mask[near] |= np.uint8(1 << kb)
         return mask
 
     def set_bitwalk(self, bint on):
@@ -732,9 +732,9 @@ cdef class Engine:
         if on:
             self._bmask = self._boundary_masks(float(np.max(self._P[:, 7])) if self.N else 0.0)
         else:
-            self._bmask = np.full(self._bmask.shape[0], np.uint64(2**64 - 1), dtype=np.uint64)
+            self._bmask = np.full(self._bmask.shape[0], 255, dtype=np.uint8)
             self.cull_boundaries = False
-        self.bmask = <uint64_t*>cnp.PyArray_DATA(self._bmask)
+        self.bmask = <unsigned char*>cnp.PyArray_DATA(self._bmask)
         for i in range(self.N):
             self._predict_full(i)
 
@@ -1098,11 +1098,11 @@ cdef class Engine:
         cdef double best = INFINITY, tc
         cdef int k, re, best_k = -1, best_re = 0
         cdef Boundary b
-        cdef uint64_t near = 0xFFFFFFFFFFFFFFFF
+        cdef unsigned int near = 0xFF       # (more than 8 boundaries: no culling)
         if self.cull_boundaries:
             near = self.bmask[self.ci[i]]
         for k in range(self.n_bounds):
-            if not ((near >> k) & 1):
+            if k < 8 and not ((near >> k) & 1):
                 continue        # out of reach until i crosses into a cell where it is not
             b = <Boundary>self.bptr[k]
             re = 0
@@ -1549,7 +1549,8 @@ cdef class Engine:
         cdef int up = dirc & 1
         cdef int c, kk, layer
         cdef bint found
-        cdef uint64_t near_before = 0, mask
+        cdef uint64_t mask
+        cdef unsigned int near_before = 0
         if self.cull_boundaries:
             near_before = self.bmask[self.ci[i]]
         self._advance(i, T)
@@ -1637,7 +1638,7 @@ cdef class Engine:
         self.last_T = T
         self.t_now = T
         self.n_events += 1
-        self.ring[self.ring_pos] = self.perm[i]
+        self.ring[self.ring_pos] = i       # (internal: perm[i] would be one more load)
         self.ring_pos = (self.ring_pos + 1) & (RING_SIZE - 1)
         if self.E[i].pt <= self.E[i].bt and self.E[i].pt <= self.E[i].ct:
             j = self.E[i].pj
@@ -1774,9 +1775,13 @@ cdef class Engine:
         }
 
     def recent_particles(self):
-        """Particles of the last (up to 256) events, oldest first."""
+        """Particles (the user's indices) of the last (up to 256) events, oldest first."""
         out = [self.ring[(self.ring_pos + k) & (RING_SIZE - 1)] for k in range(RING_SIZE)]
-        return [p for p in out if p >= 0]
+        return [int(self._perm[p]) for p in out if p >= 0]
+
+    def _ring_user(self):
+        r = np.array([self.ring[k] for k in range(RING_SIZE)], dtype=np.int32)
+        return np.where(r >= 0, self._perm[np.maximum(r, 0)], -1).astype(np.int32)
 
     def particle_collision_counts(self):
         out = np.empty(self.N, dtype=np.int64)
@@ -1800,6 +1805,9 @@ cdef class Engine:
             return
         old2new = np.empty(N, dtype=np.int32)
         old2new[order] = ident
+        for i in range(RING_SIZE):
+            if self.ring[i] >= 0:
+                self.ring[i] = old2new[self.ring[i]]
         for arr in (self._P, self._species, self._mass, self._ncoll, self._E, self._perm):
             arr[...] = arr[order]
         cc3 = self._cc.reshape(N, 3)
@@ -1848,7 +1856,7 @@ cdef class Engine:
                                     self.n_bstab, self.n_graze, self.zero_run,
                                     self.win_start_events, self.ring_pos, self.next_reorder,
                                     self.reorder_every, self.n_nlist], dtype=np.int64)
-        st["ring"] = np.array([self.ring[k] for k in range(RING_SIZE)], dtype=np.int32)
+        st["ring"] = self._ring_user()      # (the user's indices, as before)
         st["nl_shift"] = np.array(NL_SHIFT, dtype=np.int32)
         return st
 
@@ -1873,8 +1881,11 @@ cdef class Engine:
          self.win_start_events, ring_pos, self.next_reorder,
          self.reorder_every, self.n_nlist) = (int(x) for x in st["scalars_i"])
         self.ring_pos = ring_pos
+        inv = np.empty(self.N, dtype=np.int64)
+        inv[self._perm] = np.arange(self.N)
         for k in range(RING_SIZE):
-            self.ring[k] = int(st["ring"][k])
+            u = int(st["ring"][k])
+            self.ring[k] = int(inv[u]) if u >= 0 else -1
         self._update_ci()
         self._build_occupancy()
         if self.axis_cache and "CT" not in st:
