@@ -99,6 +99,21 @@ cdef struct CellWalk:
     int q            # position in this round
     int k2           # lists carried to the next round
 
+# a particle's cell record, one cache line: what a cell crossing reads and
+# writes besides the particle itself (its candidate events are in Ev)
+cdef struct CellRec:
+    double ct[3]     # under gravity (axis_cache): each axis's next crossing time
+    int cc[3]        # cell coordinates
+    int ci           # linear cell index (derived from cc)
+    int nx           # next and previous particle in the cell's list (-1: none)
+    int pv
+    signed char cd[4]   # each axis's crossing direction code (2 axis + up, -1 none)
+    int pad[3]
+
+CELLREC_DTYPE = np.dtype({"names": ["ct", "cc", "ci", "nx", "pv", "cd"],
+                          "formats": [("f8", 3), ("i4", 3), "i4", "i4", "i4", ("i1", 4)],
+                          "offsets": [0, 24, 36, 40, 44, 48], "itemsize": 64})
+
 # one axis's part of a cell walk: up to 3 cell coordinates along the axis, as
 # linear-index offsets (coordinate x stride) and periodic image code parts
 # ((shift sign + 1) x 1, 3 or 9); precomputed per axis and coordinate
@@ -304,13 +319,10 @@ cdef class Engine:
     cdef bint per[3]
     cdef bint any_per     # some axis is periodic (else every image code is CENTRE)
     cdef readonly int layout    # LAYOUT_*: which compiled copy of the walks runs
-    cdef object _head, _cnext, _cprev, _cc
+    cdef object _head, _R
+    cdef CellRec* R       # per particle: cell, cell-list links, axis crossings
     cdef int* head
-    cdef int* cnext
-    cdef int* cprev
-    cdef int* cc          # 3 cell coordinates per particle
-    cdef object _ci, _nbt
-    cdef int* ci          # linear cell index per particle (derived from cc)
+    cdef object _nbt
     cdef int stride[3]
     # per axis k and coordinate c: the 3 neighbour coordinates, the layer
     # below and the layer above (AxisList NBa[k][3 c + 0, 1, 2], in _nbt)
@@ -328,9 +340,6 @@ cdef class Engine:
     cdef int moth[3]
     cdef int mst[3]
     cdef int msh[3]         # (see _mask9)
-    cdef object _CT, _CD
-    cdef double* CT       # under gravity, per particle: each axis's next crossing time
-    cdef signed char* CD  # and its direction code (4 slots per particle)
     cdef readonly bint axis_cache
     cdef object _bmask
     cdef unsigned char* bmask   # per cell: the boundaries a sphere in it may touch (a byte:
@@ -431,15 +440,13 @@ cdef class Engine:
             self.layout = LAYOUT_CLOSED
         ncells = self.nc[0] * self.nc[1] * self.nc[2]
         self._head = np.full(ncells, -1, dtype=np.int32)
-        self._cnext = _aligned(self.N, np.int32, -1)
-        self._cprev = _aligned(self.N, np.int32, -1)
-        self._cc = _aligned(3 * self.N, np.int32)
         self.head = <int*>cnp.PyArray_DATA(self._head)
-        self.cnext = <int*>cnp.PyArray_DATA(self._cnext)
-        self.cprev = <int*>cnp.PyArray_DATA(self._cprev)
-        self.cc = <int*>cnp.PyArray_DATA(self._cc)
-        self._ci = _aligned(self.N, np.int32)
-        self.ci = <int*>cnp.PyArray_DATA(self._ci)
+        self._R = _aligned(self.N, CELLREC_DTYPE)
+        self._R["ct"] = INFINITY
+        self._R["nx"] = -1
+        self._R["pv"] = -1
+        self._R["cd"] = -1
+        self.R = <CellRec*>cnp.PyArray_DATA(self._R)
         self._build_tables()
         self._build_occupancy_tables(shell > 0.0)
         self._E = _aligned(self.N, EV_DTYPE)
@@ -518,11 +525,6 @@ cdef class Engine:
             self._nn = np.zeros(0, dtype=np.int32)
             self._nl = np.zeros(0, dtype=np.int32)
         self.axis_cache = self.has_g and not self.use_nl
-        self._CT = _aligned(4 * self.N if self.axis_cache else 4, np.float64)
-        self._CT[...] = INFINITY
-        self._CD = np.full(4 * self.N if self.axis_cache else 4, -1, dtype=np.int8)
-        self.CT = <double*>cnp.PyArray_DATA(self._CT)
-        self.CD = <signed char*>cnp.PyArray_DATA(self._CD)
         self._bmask = self._boundary_masks(float(np.max(radii)) if self.N else 0.0)
         self.bmask = <unsigned char*>cnp.PyArray_DATA(self._bmask)
         for i in range(self.N):
@@ -639,20 +641,20 @@ cdef class Engine:
         return bool(ok)
 
     cdef inline void _occupancy_set(self, int i) noexcept:
-        cdef int* c = &self.cc[3 * i]
+        cdef int* c = &self.R[i].cc[0]
         self.BX[(c[2] + 1) * self.bxs + c[1] + 1] |= (<uint64_t>1) << (c[0] + 1)
         self.BY[(c[2] + 1) * self.bys + c[0] + 1] |= (<uint64_t>1) << (c[1] + 1)
 
     cdef inline void _occupancy_clear(self, int i) noexcept:
         """Clear i's cell's bits if the cell is now empty (without a branch)."""
-        cdef int* c = &self.cc[3 * i]
-        cdef uint64_t empty = self.head[self.ci[i]] < 0
+        cdef int* c = &self.R[i].cc[0]
+        cdef uint64_t empty = self.head[self.R[i].ci] < 0
         self.BX[(c[2] + 1) * self.bxs + c[1] + 1] &= ~(empty << (c[0] + 1))
         self.BY[(c[2] + 1) * self.bys + c[0] + 1] &= ~(empty << (c[1] + 1))
 
     cdef inline uint64_t _mask27(self, int i) noexcept:
         """The occupancy bits of the 27 cells around i's, bit 9 dz + 3 dy + dx."""
-        cdef int* c = &self.cc[3 * i]
+        cdef int* c = &self.R[i].cc[0]
         cdef uint64_t* r = self.BX + c[2] * self.bxs + c[1]     # row (z - 1, y - 1)
         cdef int sh = c[0], s = self.bxs
         return (((r[0] >> sh) & 7) | (((r[1] >> sh) & 7) << 3) | (((r[2] >> sh) & 7) << 6)
@@ -664,7 +666,7 @@ cdef class Engine:
         """The occupancy bits of the 9 cells of the layer at coordinate layer
         along axis k, around i's cell along the other two (bit 3 a + b, see
         OFF9); 0 if layer is outside the grid (the padding)."""
-        cdef int* c = &self.cc[3 * i]
+        cdef int* c = &self.R[i].cc[0]
         # (by tables, not branches: the crossed axis is random)
         cdef uint64_t* r = self.mrow[k] + (layer + 1) * self.mlay[k] + c[self.moc[k]] * self.moth[k]
         cdef int s = self.mst[k], sh = c[self.msh[k]]
@@ -854,30 +856,30 @@ cdef class Engine:
                 c = self.nc[k] - 1
             else:
                 c = <int>f
-            self.cc[3 * i + k] = c
-        self.ci[i] = self._cell_index(self.cc[3 * i], self.cc[3 * i + 1], self.cc[3 * i + 2])
+            self.R[i].cc[k] = c
+        self.R[i].ci = self._cell_index(self.R[i].cc[0], self.R[i].cc[1], self.R[i].cc[2])
         self._link(i)
 
     cdef inline void _link(self, int i) noexcept:
-        cdef int c = self.ci[i]
+        cdef int c = self.R[i].ci
         cdef int h = self.head[c]
-        self.cnext[i] = h
-        self.cprev[i] = -1
+        self.R[i].nx = h
+        self.R[i].pv = -1
         if h >= 0:
-            self.cprev[h] = i
+            self.R[h].pv = i
         self.head[c] = i
         if self.bitwalk:
             self._occupancy_set(i)
 
     cdef inline void _unlink(self, int i) noexcept:
-        cdef int nx = self.cnext[i]
-        cdef int pv = self.cprev[i]
+        cdef int nx = self.R[i].nx
+        cdef int pv = self.R[i].pv
         if pv >= 0:
-            self.cnext[pv] = nx
+            self.R[pv].nx = nx
         else:
-            self.head[self.ci[i]] = nx
+            self.head[self.R[i].ci] = nx
         if nx >= 0:
-            self.cprev[nx] = pv
+            self.R[nx].pv = pv
         if self.bitwalk:
             self._occupancy_clear(i)
 
@@ -890,7 +892,7 @@ cdef class Engine:
         cdef int k, d, best_dir = -1
         if self.axis_cache:
             for k in range(3):
-                self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
+                self.R[i].ct[k] = self._axis_crossing(i, k, &self.R[i].cd[k])
             self._crossing_from_axes(i)
             return
         for k in range(3):
@@ -906,7 +908,7 @@ cdef class Engine:
         (relative, at least 0), INFINITY if none; dirk = 2k (down) or 2k + 1
         (up), -1 if none."""
         cdef Particle* q = &self.P[i]
-        cdef int c = self.cc[3 * i + k]
+        cdef int c = self.R[i].cc[k]
         cdef double lo = self.clo[k] + c * self.cl[k], x = q.p[k], v = q.v[k], tau
         dirk[0] = -1
         if v > 0.0 and (c < self.nc[k] - 1 or self.per[k]):
@@ -924,7 +926,7 @@ cdef class Engine:
         INFINITY if none; dirk = 2k (down) or 2k + 1 (up), -1 if none."""
         cdef Particle* q = &self.P[i]
         cdef double best = INFINITY, tau, a, v, x, lo
-        cdef int c = self.cc[3 * i + k], d = -1
+        cdef int c = self.R[i].cc[k], d = -1
         cdef bint inner_hi = c < self.nc[k] - 1 or self.per[k]
         cdef bint inner_lo = c > 0 or self.per[k]
         dirk[0] = -1
@@ -960,10 +962,10 @@ cdef class Engine:
     cdef inline void _crossing_from_axes(self, int i) noexcept:
         """E[i].ct, cd: the earliest of the stored per-axis crossings (the
         first axis on ties)."""
-        cdef double* ct = &self.CT[4 * i]
+        cdef double* ct = &self.R[i].ct[0]
         cdef int k = argmin3(ct[0], ct[1], ct[2])      # (no branch: the axes are random)
         self.E[i].ct = ct[k]
-        self.E[i].cd = self.CD[4 * i + k]
+        self.E[i].cd = self.R[i].cd[k]
 
     # ------------------------------------------------------------ prediction
     cdef inline void _walk_start(self, CellWalk* cw, AxisList* X, AxisList* Y,
@@ -1011,7 +1013,7 @@ cdef class Engine:
         else:
             code[0] = CENTRE
         cw.q += 1
-        nj = self.cnext[j]
+        nj = self.R[j].nx
         cw.C[cw.k2] = nj
         if Layout is Periodic:
             cw.CE[cw.k2] = code[0]
@@ -1100,7 +1102,7 @@ cdef class Engine:
         cdef Boundary b
         cdef unsigned int near = 0xFF       # (more than 8 boundaries: no culling)
         if self.cull_boundaries:
-            near = self.bmask[self.ci[i]]
+            near = self.bmask[self.R[i].ci]
         for k in range(self.n_bounds):
             if k < 8 and not ((near >> k) & 1):
                 continue        # out of reach until i crosses into a cell where it is not
@@ -1146,12 +1148,12 @@ cdef class Engine:
             if self.bitwalk:
                 mask = self._mask27(i)
                 if mask:
-                    self._scan_bits(i, mask, self.ci[i], self.OFF27, &best, &partner, &best2,
+                    self._scan_bits(i, mask, self.R[i].ci, self.OFF27, &best, &partner, &best2,
                                     &partner2)
             else:
-                self._scan_cells(i, self._nb(0, self.cc[3 * i], 0),
-                                 self._nb(1, self.cc[3 * i + 1], 0),
-                                 self._nb(2, self.cc[3 * i + 2], 0),
+                self._scan_cells(i, self._nb(0, self.R[i].cc[0], 0),
+                                 self._nb(1, self.R[i].cc[1], 0),
+                                 self._nb(2, self.R[i].cc[2], 0),
                                  &best, &partner, &best2, &partner2)
         self.E[i].pt = best if partner >= 0 else INFINITY
         self.E[i].pj = partner
@@ -1206,8 +1208,8 @@ cdef class Engine:
         cdef CellWalk cw
         cdef Periodic codes     # (the tables' codes: CENTRE throughout in a closed container)
         codes.unused = 0
-        self._walk_start(&cw, self._nb(0, self.cc[3 * i], 0), self._nb(1, self.cc[3 * i + 1], 0),
-                         self._nb(2, self.cc[3 * i + 2], 0), codes)
+        self._walk_start(&cw, self._nb(0, self.R[i].cc[0], 0), self._nb(1, self.R[i].cc[1], 0),
+                         self._nb(2, self.R[i].cc[2], 0), codes)
         while True:
             j = self._walk_next(&cw, &code, codes)
             if j < 0:
@@ -1552,10 +1554,10 @@ cdef class Engine:
         cdef uint64_t mask
         cdef unsigned int near_before = 0
         if self.cull_boundaries:
-            near_before = self.bmask[self.ci[i]]
+            near_before = self.bmask[self.R[i].ci]
         self._advance(i, T)
         self._unlink(i)
-        old = self.cc[3 * i + k]
+        old = self.R[i].cc[k]
         c = old + (1 if up else -1)
         if c >= self.nc[k]:
             c = 0
@@ -1563,11 +1565,11 @@ cdef class Engine:
         elif c < 0:
             c = self.nc[k] - 1
             self.P[i].p[k] += self.box[k]
-        self.cc[3 * i + k] = c
-        self.ci[i] += (c - old) * self.stride[k]
+        self.R[i].cc[k] = c
+        self.R[i].ci += (c - old) * self.stride[k]
         self._link(i)
         self.n_cell += 1
-        if self.cull_boundaries and (self.bmask[self.ci[i]] & ~near_before):
+        if self.cull_boundaries and (self.bmask[self.R[i].ci] & ~near_before):
             self._predict_boundaries(i)     # a boundary has come within reach
         # only the layer of cells that has just become adjacent is new: merge
         # its particles into the two earliest candidates
@@ -1578,11 +1580,11 @@ cdef class Engine:
             mask = self._mask9(i, k, layer)
             found = mask != 0
             if found:
-                self._scan_bits(i, mask, self.ci[i] + (c - old) * self.stride[k], &self.OFF9[k][0],
+                self._scan_bits(i, mask, self.R[i].ci + (c - old) * self.stride[k], &self.OFF9[k][0],
                                 &best, &partner, &best2, &partner2)
         else:
             for kk in range(3):
-                A[kk] = self._nb(kk, self.cc[3 * i + kk], 0)
+                A[kk] = self._nb(kk, self.R[i].cc[kk], 0)
             A[k] = self._nb(k, c, 2 if up else 1)
             found = A[k].n and self._scan_cells(i, A[0], A[1], A[2], &best, &partner, &best2,
                                                 &partner2)
@@ -1601,7 +1603,7 @@ cdef class Engine:
             self.E[i].pj2 = partner2
         if self.axis_cache:
             # the other axes' crossings are unchanged: same parabola
-            self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
+            self.R[i].ct[k] = self._axis_crossing(i, k, &self.R[i].cd[k])
             self._crossing_from_axes(i)
         else:
             self._predict_crossing(i)
@@ -1625,7 +1627,7 @@ cdef class Engine:
                 if self.use_nl:
                     self._prefetch_row(nxt)
                 else:
-                    prefetch(&self.cc[3 * nxt])
+                    prefetch(&self.R[nxt].cc[0])
         if T < self.t_now:
             T = self.t_now
         # collapse detection: runs of zero-time events
@@ -1656,7 +1658,7 @@ cdef class Engine:
                     prefetch(&self.X0[3 * i])
                     prefetch(&self.X0[3 * j])
                 else:
-                    prefetch(&self.cc[3 * j])
+                    prefetch(&self.R[j].cc[0])
             elif self.use_nl:
                 prefetch(&self.nl[i * self.K])      # the first line of both lists
                 prefetch(&self.nl[j * self.K])
@@ -1797,8 +1799,8 @@ cdef class Engine:
         key = np.empty(N, dtype=np.uint64)
         cdef uint64_t[::1] kv = key
         for i in range(N):
-            kv[i] = (_spread3(<uint64_t>self.cc[3 * i]) | (_spread3(<uint64_t>self.cc[3 * i + 1]) << 1)
-                     | (_spread3(<uint64_t>self.cc[3 * i + 2]) << 2))
+            kv[i] = (_spread3(<uint64_t>self.R[i].cc[0]) | (_spread3(<uint64_t>self.R[i].cc[1]) << 1)
+                     | (_spread3(<uint64_t>self.R[i].cc[2]) << 2))
         order = np.argsort(key, kind="stable").astype(np.int32)
         ident = np.arange(N, dtype=np.int32)
         if np.array_equal(order, ident):
@@ -1810,12 +1812,7 @@ cdef class Engine:
                 self.ring[i] = old2new[self.ring[i]]
         for arr in (self._P, self._species, self._mass, self._ncoll, self._E, self._perm):
             arr[...] = arr[order]
-        cc3 = self._cc.reshape(N, 3)
-        cc3[...] = cc3[order]
-        if self.axis_cache:
-            for arr in (self._CT, self._CD):
-                a4 = arr.reshape(N, 4)
-                a4[...] = a4[order]
+        self._R[...] = self._R[order]       # (the cell-list links are rebuilt below)
         for arr in (self._E["pj"], self._E["pj2"]):
             m = arr >= 0
             arr[m] = old2new[arr[m]]
@@ -1836,20 +1833,58 @@ cdef class Engine:
 
     def _update_ci(self):
         """The linear cell index of every particle from its cell coordinates."""
-        cc3 = self._cc.reshape(self.N, 3)
-        self._ci[...] = cc3[:, 0] + self.nc[0] * (cc3[:, 1] + self.nc[1] * cc3[:, 2])
+        cc3 = self._R["cc"]
+        self._R["ci"] = cc3[:, 0] + self.nc[0] * (cc3[:, 1] + self.nc[1] * cc3[:, 2])
 
     cdef dict _arrays(self):
         return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
-                "ncoll": self._ncoll, "head": self._head, "cnext": self._cnext,
-                "cprev": self._cprev, "cc": self._cc, "E": self._E, "lc": self._lc,
-                "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn, "X0": self._X0,
-                "CT": self._CT, "CD": self._CD}
+                "ncoll": self._ncoll, "head": self._head, "E": self._E, "lc": self._lc,
+                "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn, "X0": self._X0}
+
+    def _record_state(self):
+        """The cell records in the state's format (separate arrays, as
+        before the records were packed): cnext, cprev, cc (3 N), CT and CD
+        (4 slots per particle under gravity, else 4 in all)."""
+        cdef int N = self.N
+        R = self._R
+        st = {"cnext": np.array(R["nx"]), "cprev": np.array(R["pv"]),
+              "cc": np.array(R["cc"]).reshape(-1)}
+        if self.axis_cache:
+            ct = np.full((N, 4), INFINITY)
+            ct[:, :3] = R["ct"]
+            st["CT"] = ct.reshape(-1)
+            st["CD"] = np.array(R["cd"]).reshape(-1)
+        else:
+            st["CT"] = np.full(4, INFINITY)
+            st["CD"] = np.full(4, -1, dtype=np.int8)
+        return st
+
+    def _load_record_state(self, st):
+        cdef int N = self.N
+        expect = {"cnext": ((N,), np.int32), "cprev": ((N,), np.int32), "cc": ((3 * N,), np.int32),
+                  "CT": ((4 * N if self.axis_cache else 4,), np.float64),
+                  "CD": ((4 * N if self.axis_cache else 4,), np.int8)}
+        for name, (shape, dtype) in expect.items():
+            if name in ("CT", "CD") and name not in st:
+                continue            # a state from before the per-axis cache: rebuilt
+            src = np.asarray(st[name])
+            if src.shape != shape or src.dtype != dtype:
+                raise ValueError(f"state array {name!r} has shape {src.shape} / {src.dtype}, "
+                                 f"expected {shape} / {np.dtype(dtype)}")
+        R = self._R
+        R["nx"] = st["cnext"]
+        R["pv"] = st["cprev"]
+        R["cc"] = np.asarray(st["cc"]).reshape(N, 3)
+        if self.axis_cache and "CT" in st:
+            R["ct"] = np.asarray(st["CT"]).reshape(N, 4)[:, :3]
+        if self.axis_cache and "CD" in st:
+            R["cd"] = np.asarray(st["CD"]).reshape(N, 4)
 
     def get_state(self):
         """Every array and scalar of the loop: restoring it continues the run
         bit for bit."""
         st = {name: np.array(arr) for name, arr in self._arrays().items()}
+        st.update(self._record_state())
         st["scalars_f"] = np.array([self.t_now, self.win_start_time, self.last_T, self.rate_ref])
         st["scalars_i"] = np.array([self.n_events, self.n_pair, self.n_wall, self.n_base,
                                     self.n_cell, self.n_recheck, self.n_stale, self.n_wstab,
@@ -1864,9 +1899,8 @@ cdef class Engine:
         cdef int i, k
         if "nl" in st and self.use_nl and np.asarray(st["nl"]).shape != self._nl.shape:
             self._set_capacity(np.asarray(st["nl"]).shape[0] // self.N)
+        self._load_record_state(st)
         for name, dst in self._arrays().items():
-            if name in ("CT", "CD") and name not in st:
-                continue            # a state from before the per-axis cache: rebuilt below
             src = np.asarray(st[name])
             if name == "nl" and src.size:
                 src = _repack_list_entries(src, int(st["nl_shift"]) if "nl_shift" in st else None)
@@ -1893,7 +1927,7 @@ cdef class Engine:
             # earliest one, so the calendar stays as it was)
             for i in range(self.N):
                 for k in range(3):
-                    self.CT[4 * i + k] = self._axis_crossing(i, k, &self.CD[4 * i + k])
+                    self.R[i].ct[k] = self._axis_crossing(i, k, &self.R[i].cd[k])
         # the calendar is a function of E (states before the winner tree
         # stored a heap, "H" and "hp": it is not needed)
         self._build_calendar()
