@@ -592,3 +592,21 @@ def test_bitwalk_is_refused_where_it_cannot_apply():
     with pytest.raises(ValueError, match="closed container"):
         sim._engine.set_bitwalk(True)
     assert sim._engine.check_occupancy()
+
+
+def test_more_than_eight_boundaries_run_without_culling():
+    """The per-cell boundary masks are one byte: with more than 8 boundaries
+    the culling is off.  Three extra walls out of reach (a closed box has six)
+    change no event of the box."""
+    from granular import PlaneWall
+    base = _closed(elastic_box(n=300, eta=0.2))
+    far = tuple(PlaneWall((-1.0 - k, 0.0, 0.0), (1.0, 0.0, 0.0)) for k in range(3))
+    a, b = granular.Simulation(base), granular.Simulation(base.evolve(boundaries=far))
+    assert len(a.boundaries) == 6 and len(b.boundaries) == 9
+    assert a._engine.cull_boundaries and not b._engine.cull_boundaries
+    a.run(events=5000)
+    b.run(events=5000)
+    for k in COUNTERS:
+        assert a.counters[k] == b.counters[k], k
+    assert a.counters["wall"] > 100
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-10)
