@@ -100,19 +100,24 @@ cdef struct CellWalk:
     int k2           # lists carried to the next round
 
 # a particle's cell record, one cache line: what a cell crossing reads and
-# writes besides the particle itself (its candidate events are in Ev)
+# writes besides the particle itself (its candidate events are in Ev).  The
+# links of the cells' lists are apart (CellLink, 8 bytes): walks follow
+# other particles' links, and 100 000 spheres' links stay in L2 (0.8 MB).
 cdef struct CellRec:
     double ct[3]     # under gravity (axis_cache): each axis's next crossing time
     int cc[3]        # cell coordinates
     int ci           # linear cell index (derived from cc)
+    signed char cd[4]   # each axis's crossing direction code (2 axis + up, -1 none)
+    int pad[5]
+
+cdef struct CellLink:
     int nx           # next and previous particle in the cell's list (-1: none)
     int pv
-    signed char cd[4]   # each axis's crossing direction code (2 axis + up, -1 none)
-    int pad[3]
 
-CELLREC_DTYPE = np.dtype({"names": ["ct", "cc", "ci", "nx", "pv", "cd"],
-                          "formats": [("f8", 3), ("i4", 3), "i4", "i4", "i4", ("i1", 4)],
-                          "offsets": [0, 24, 36, 40, 44, 48], "itemsize": 64})
+CELLREC_DTYPE = np.dtype({"names": ["ct", "cc", "ci", "cd"],
+                          "formats": [("f8", 3), ("i4", 3), "i4", ("i1", 4)],
+                          "offsets": [0, 24, 36, 40], "itemsize": 64})
+CELLLINK_DTYPE = np.dtype([("nx", "i4"), ("pv", "i4")])
 
 # one axis's part of a cell walk: up to 3 cell coordinates along the axis, as
 # linear-index offsets (coordinate x stride) and periodic image code parts
@@ -320,7 +325,9 @@ cdef class Engine:
     cdef bint any_per     # some axis is periodic (else every image code is CENTRE)
     cdef readonly int layout    # LAYOUT_*: which compiled copy of the walks runs
     cdef object _head, _R
-    cdef CellRec* R       # per particle: cell, cell-list links, axis crossings
+    cdef CellRec* R       # per particle: cell, axis crossings
+    cdef object _LK
+    cdef CellLink* LK     # per particle: cell-list links
     cdef int* head
     cdef object _nbt
     cdef int stride[3]
@@ -443,8 +450,10 @@ cdef class Engine:
         self.head = <int*>cnp.PyArray_DATA(self._head)
         self._R = _aligned(self.N, CELLREC_DTYPE)
         self._R["ct"] = INFINITY
-        self._R["nx"] = -1
-        self._R["pv"] = -1
+        self._LK = _aligned(self.N, CELLLINK_DTYPE)
+        self._LK["nx"] = -1
+        self._LK["pv"] = -1
+        self.LK = <CellLink*>cnp.PyArray_DATA(self._LK)
         self._R["cd"] = -1
         self.R = <CellRec*>cnp.PyArray_DATA(self._R)
         self._build_tables()
@@ -863,23 +872,23 @@ cdef class Engine:
     cdef inline void _link(self, int i) noexcept:
         cdef int c = self.R[i].ci
         cdef int h = self.head[c]
-        self.R[i].nx = h
-        self.R[i].pv = -1
+        self.LK[i].nx = h
+        self.LK[i].pv = -1
         if h >= 0:
-            self.R[h].pv = i
+            self.LK[h].pv = i
         self.head[c] = i
         if self.bitwalk:
             self._occupancy_set(i)
 
     cdef inline void _unlink(self, int i) noexcept:
-        cdef int nx = self.R[i].nx
-        cdef int pv = self.R[i].pv
+        cdef int nx = self.LK[i].nx
+        cdef int pv = self.LK[i].pv
         if pv >= 0:
-            self.R[pv].nx = nx
+            self.LK[pv].nx = nx
         else:
             self.head[self.R[i].ci] = nx
         if nx >= 0:
-            self.R[nx].pv = pv
+            self.LK[nx].pv = pv
         if self.bitwalk:
             self._occupancy_clear(i)
 
@@ -1013,7 +1022,7 @@ cdef class Engine:
         else:
             code[0] = CENTRE
         cw.q += 1
-        nj = self.R[j].nx
+        nj = self.LK[j].nx
         cw.C[cw.k2] = nj
         if Layout is Periodic:
             cw.CE[cw.k2] = code[0]
@@ -1847,7 +1856,7 @@ cdef class Engine:
         (4 slots per particle under gravity, else 4 in all)."""
         cdef int N = self.N
         R = self._R
-        st = {"cnext": np.array(R["nx"]), "cprev": np.array(R["pv"]),
+        st = {"cnext": np.array(self._LK["nx"]), "cprev": np.array(self._LK["pv"]),
               "cc": np.array(R["cc"]).reshape(-1)}
         if self.axis_cache:
             ct = np.full((N, 4), INFINITY)
@@ -1872,8 +1881,8 @@ cdef class Engine:
                 raise ValueError(f"state array {name!r} has shape {src.shape} / {src.dtype}, "
                                  f"expected {shape} / {np.dtype(dtype)}")
         R = self._R
-        R["nx"] = st["cnext"]
-        R["pv"] = st["cprev"]
+        self._LK["nx"] = st["cnext"]
+        self._LK["pv"] = st["cprev"]
         R["cc"] = np.asarray(st["cc"]).reshape(N, 3)
         if self.axis_cache and "CT" in st:
             R["ct"] = np.asarray(st["CT"]).reshape(N, 4)[:, :3]
