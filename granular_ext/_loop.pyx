@@ -450,12 +450,12 @@ cdef class Engine:
         self.head = <int*>cnp.PyArray_DATA(self._head)
         self._R = _aligned(self.N, CELLREC_DTYPE)
         self._R["ct"] = INFINITY
+        self._R["cd"] = -1
+        self.R = <CellRec*>cnp.PyArray_DATA(self._R)
         self._LK = _aligned(self.N, CELLLINK_DTYPE)
         self._LK["nx"] = -1
         self._LK["pv"] = -1
         self.LK = <CellLink*>cnp.PyArray_DATA(self._LK)
-        self._R["cd"] = -1
-        self.R = <CellRec*>cnp.PyArray_DATA(self._R)
         self._build_tables()
         self._build_occupancy_tables(shell > 0.0)
         self._E = _aligned(self.N, EV_DTYPE)
@@ -596,7 +596,7 @@ cdef class Engine:
         the order of the table walk.  A dilute gas's cells are mostly empty
         (the vibrated bed: 2.3 candidates per event from 15 cells)."""
         cdef int nx = self.nc[0], ny = self.nc[1], nz = self.nc[2], dx, dy, dz
-        self.bitwalk = (not self.any_per) and (not lists) and nx + 2 <= 64 and ny + 2 <= 64
+        self.bitwalk = self._bitwalk_possible(lists)
         self.bxs = ny + 2
         self.bys = nx + 2
         if self.bitwalk:
@@ -723,7 +723,7 @@ cdef class Engine:
         """Walk the cells by their occupancy bits (the default where
         possible) or by the neighbour tables (tests: both give the same
         walks in the same order, so the same trajectory bit for bit)."""
-        if on and not self._bitwalk_possible():
+        if on and not self._bitwalk_possible(self.use_nl):
             raise ValueError("bitwalk: only for a closed container (no periodic axis) of at most "
                              "62 cells along x and along y, without neighbour lists")
         if on and not self.bitwalk:
@@ -731,8 +731,10 @@ cdef class Engine:
             self._build_occupancy()
         self.bitwalk = on
 
-    def _bitwalk_possible(self):
-        return (not self.any_per) and (not self.use_nl) and self.nc[0] + 2 <= 64 \
+    def _bitwalk_possible(self, bint lists):
+        """A closed container of at most 62 cells along x and y, without
+        neighbour lists (their builds walk with image codes)."""
+        return (not self.any_per) and (not lists) and self.nc[0] + 2 <= 64 \
             and self.nc[1] + 2 <= 64
 
     def set_boundary_culling(self, bint on):
@@ -894,7 +896,7 @@ cdef class Engine:
 
     cdef void _predict_crossing(self, int i) noexcept:
         """i's next cell crossing (E[i].ct, cd).  Under gravity each axis's
-        crossing is kept (CT, CD), so that a crossing re-predicts only the
+        crossing is kept (CellRec ct, cd), so that a crossing re-predicts only the
         axis it crossed (_cross_cell); in straight flight (no gravity: no
         cache) the three axes cost a division each."""
         cdef double best = INFINITY, tau
@@ -982,8 +984,8 @@ cdef class Engine:
         """Start a walk over the cells X x Y x Z (per-axis lists of the
         neighbour tables).  The cells' lists are walked side by side, one
         member of each per round, so that their loads are independent
-        (memory-level parallelism).  Without periodic axes (per a constant
-        Closed) no image codes are kept: all are CENTRE."""
+        (memory-level parallelism).  Only the Periodic layout keeps image
+        codes; in the others all are CENTRE."""
         cdef int u, w, z, j, cz = 0, cy = 0
         cdef Py_ssize_t n = 0, base_z       # (a local count: the stores below
         cdef int* row                       # cannot alias it)
@@ -1304,43 +1306,33 @@ cdef class Engine:
         cdef double B[64]
         cdef double C[64]
         cdef int S[64]
-        # (copies of the pass: a scene without gravity pays nothing for it, the
-        # bed nothing for gravity along x and y)
-        if Layout is Bed:
-            for k in range(m):
-                e = L[k]
-                b = &P[e >> NL_SHIFT]
-                dt = T - b.t
-                # (g_x = g_y = 0: the same values as the general pass's)
-                dx = ax - (b.p[0] + b.v[0] * dt)
-                dy = ay - (b.p[1] + b.v[1] * dt)
-                dz = az - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
-                dvx = avx - b.v[0]
-                dvy = avy - b.v[1]
-                dvz = avz - (b.v[2] + gz * dt)
-                sig = ar + b.r
-                bk = dx * dvx + dy * dvy + dz * dvz
-                ck = dx * dx + dy * dy + dz * dz - sig * sig
-                B[cnt] = bk
-                C[cnt] = ck
-                S[cnt] = k
-                cnt += (bk < 0.0) & (ck <= bk * H2)
-        elif has_g:
+        # (two copies of the pass: a scene without gravity pays nothing for it;
+        # within the gravity pass the bed pays nothing for gravity along x and
+        # y, and a closed container nothing for image shifts)
+        if has_g:           # (always so in the Bed layout)
             for k in range(m):
                 e = L[k]
                 b = &P[e >> NL_SHIFT]
                 e = e & NL_MASK
                 dt = T - b.t
-                if Layout is Periodic:
+                if Layout is Bed:   # (g_x = g_y = 0: the same values as below)
+                    dx = ax - (b.p[0] + b.v[0] * dt)
+                    dy = ay - (b.p[1] + b.v[1] * dt)
+                    dz = az - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
+                    dvx = avx - b.v[0]
+                    dvy = avy - b.v[1]
+                elif Layout is Periodic:
                     dx = ax - self.shv[e][0] - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
                     dy = ay - self.shv[e][1] - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
                     dz = az - self.shv[e][2] - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
+                    dvx = avx - (b.v[0] + gx * dt)
+                    dvy = avy - (b.v[1] + gy * dt)
                 else:       # (x - 0.0 is x: the same rounding as with the shift)
                     dx = ax - (b.p[0] + (b.v[0] + 0.5 * gx * dt) * dt)
                     dy = ay - (b.p[1] + (b.v[1] + 0.5 * gy * dt) * dt)
                     dz = az - (b.p[2] + (b.v[2] + 0.5 * gz * dt) * dt)
-                dvx = avx - (b.v[0] + gx * dt)
-                dvy = avy - (b.v[1] + gy * dt)
+                    dvx = avx - (b.v[0] + gx * dt)
+                    dvy = avy - (b.v[1] + gy * dt)
                 dvz = avz - (b.v[2] + gz * dt)
                 sig = ar + b.r
                 bk = dx * dvx + dy * dvy + dz * dvz

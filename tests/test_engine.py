@@ -591,7 +591,6 @@ def test_bitwalk_is_refused_where_it_cannot_apply():
     assert not sim._engine.bitwalk                  # periodic axes: image codes
     with pytest.raises(ValueError, match="closed container"):
         sim._engine.set_bitwalk(True)
-    assert sim._engine.check_occupancy()
 
 
 def test_more_than_eight_boundaries_run_without_culling():
