@@ -382,6 +382,7 @@ cdef class Engine:
     cdef readonly bint use_nl
     # large scenes (records beyond the L2 cache): prefetch the next event's records
     cdef public bint prefetch_next
+    cdef int hint         # (large scenes) the runner-up of the event in hand, -1 if none
     cdef readonly double shell
     cdef readonly int K
     cdef object _nl, _nn, _X0
@@ -429,6 +430,7 @@ cdef class Engine:
         # measurable locality gain)
         self.reorder_every = 50 * self.N + 10000 if self.N >= PREFETCH_MIN_N else (1 << 62)
         self.next_reorder = self.reorder_every
+        self.hint = -1
         self.ncoll = <int64_t*>cnp.PyArray_DATA(self._ncoll)
         for k in range(3):
             self.g[k] = float(gravity[k])
@@ -1203,6 +1205,22 @@ cdef class Engine:
             prefetch(&self.nl[i * self.K + off])
         prefetch(&self.nl[i * self.K + self.K - 1])
 
+    cdef inline void _prefetch_hint_partner(self) noexcept:
+        """Mid-event, large scenes: the runner-up's candidate events have
+        arrived (they were requested at the event's start); start loading what
+        its pair collision would read first: the partner's records and list."""
+        cdef int h = self.hint, j
+        cdef Ev* e = &self.E[h]
+        if e.pt <= e.bt and e.pt <= e.ct:
+            j = e.pj
+            prefetch(&self.P[j])
+            prefetch(&self.E[j])
+            prefetch(&self.ncoll[j])
+            if self.use_nl:
+                self._prefetch_row(j)
+            else:
+                prefetch(&self.R[j].cc[0])
+
     cdef inline void _add_entry(self, int i, int entry) noexcept:
         if self.nn[i] >= self.K:
             self._set_capacity(self.K + self.K // 2)
@@ -1486,6 +1504,8 @@ cdef class Engine:
         self.ncoll[i] += 1
         self.ncoll[j] += 1
         self._predict_full(i)
+        if self.prefetch_next and self.hint >= 0:
+            self._prefetch_hint_partner()
         self._predict_full(j)
         return 0
 
@@ -1622,6 +1642,7 @@ cdef class Engine:
         if self.prefetch_next:
             self._prefetch_path(i)
             nxt = self._runner_up()
+            self.hint = nxt
             if nxt >= 0:
                 prefetch(&self.E[nxt])
                 prefetch(&self.P[nxt])
