@@ -211,9 +211,10 @@ class Simulation:
     def _choose_shell(cls, scene: Scene, neighbour_list) -> float:
         """Neighbour lists pay off in dense scenes (few, contiguous candidates
         per prediction), cell crossings in dilute ones (a vibrated bed) and in
-        big moderately dense ones (lists cost memory).  "auto" takes lists for
-        a box at packing fraction >= 0.35, or >= 0.25 with at most 20 000
-        spheres (measured with ``python -m granular.bench box``), if the box is
+        moderately dense ones.  "auto" takes lists for a box at packing
+        fraction >= 0.35 (the crossover, measured with both modes side by
+        side at N = 1 000 to 100 000: cells 13-35 % faster at 0.25 and 0.3,
+        even at 0.35, lists 12-38 % faster from 0.4 on), if the box is
         3 x (diameter + shell) wide along each periodic axis; shell 0.7 d."""
         d = scene.max_diameter
         c = scene.container
@@ -231,7 +232,7 @@ class Simulation:
             return shell
         if neighbour_list != "auto":
             raise ValidationError("neighbour_list", neighbour_list, '"auto", True or False')
-        if fits and (eta >= 0.35 or (eta >= 0.25 and scene.n_particles <= 20_000)):
+        if fits and eta >= 0.35:
             return shell
         return 0.0
 
