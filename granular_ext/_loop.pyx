@@ -204,11 +204,20 @@ def _l2_cache_bytes():
 
 
 # a particle's hot records take about 300 bytes; from this many particles on
-# they no longer fit in a core's L2 cache and the loop prefetches the next
-# event's records (8192 where the cache size is unknown)
+# they no longer fit in a core's L2 cache and the loop renumbers them in cell
+# order (8192 where the cache size is unknown)
 BYTES_PER_PARTICLE = 300
 L2_CACHE_BYTES = _l2_cache_bytes()
 PREFETCH_MIN_N = max(1024, L2_CACHE_BYTES // BYTES_PER_PARTICLE) if L2_CACHE_BYTES else 8192
+# the prefetching of the next event's records pays from somewhat larger
+# scenes, later for cell walks than for neighbour lists: measured with it on
+# and off side by side (2026-12-17, 512 kB L2), the crossover was at about
+# 2 500 spheres with lists (packing 0.5) and 5 000 with cells (0.1 and 0.3),
+# i.e. at about L2 / 200 and L2 / 100 bytes
+PREFETCH_BYTES_LISTS = 200
+PREFETCH_BYTES_CELLS = 100
+PREFETCH_MIN_N_LISTS = max(1024, L2_CACHE_BYTES // PREFETCH_BYTES_LISTS) if L2_CACHE_BYTES else 8192
+PREFETCH_MIN_N_CELLS = max(1024, L2_CACHE_BYTES // PREFETCH_BYTES_CELLS) if L2_CACHE_BYTES else 8192
 
 # a neighbour-list (or candidate) entry packs the partner j and the code 0..26
 # of its periodic image: (j << NL_SHIFT) | code, decoded by a shift and a mask
@@ -513,7 +522,7 @@ cdef class Engine:
             self.ring[i] = -1
         self.shell = shell
         self.use_nl = shell > 0.0
-        self.prefetch_next = self.N >= PREFETCH_MIN_N
+        self.prefetch_next = self.N >= (PREFETCH_MIN_N_LISTS if self.use_nl else PREFETCH_MIN_N_CELLS)
         self.n_nlist = 0
         self.K = 0
         cdef int sc

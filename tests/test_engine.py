@@ -246,10 +246,17 @@ def test_prefetch_threshold_follows_the_l2_cache():
     assert l2 is None or l2 > 0
     if l2:
         assert _loop.PREFETCH_MIN_N == max(1024, l2 // _loop.BYTES_PER_PARTICLE)
+        assert _loop.PREFETCH_MIN_N_LISTS == max(1024, l2 // _loop.PREFETCH_BYTES_LISTS)
+        assert _loop.PREFETCH_MIN_N_CELLS == max(1024, l2 // _loop.PREFETCH_BYTES_CELLS)
     else:
-        assert _loop.PREFETCH_MIN_N == 8192
-    big = elastic_box(n=max(_loop.PREFETCH_MIN_N, 1100), eta=0.3)
-    assert granular.Simulation(big)._engine.prefetch_next
+        assert _loop.PREFETCH_MIN_N == _loop.PREFETCH_MIN_N_LISTS == 8192
+        assert _loop.PREFETCH_MIN_N_CELLS == 8192
+    for eta, lists, n_min in ((0.3, False, _loop.PREFETCH_MIN_N_CELLS),
+                              (0.5, True, _loop.PREFETCH_MIN_N_LISTS)):
+        big = granular.Simulation(elastic_box(n=max(n_min, 1100), eta=eta))._engine
+        assert big.use_nl == lists and big.prefetch_next
+        below = granular.Simulation(elastic_box(n=max(n_min - 100, 300), eta=eta))._engine
+        assert below.use_nl == lists and not below.prefetch_next
     assert not granular.Simulation(elastic_box(n=300))._engine.prefetch_next
 
 
