@@ -322,6 +322,9 @@ cdef class Engine:
     cdef Particle* P
     cdef int* sp
     cdef double* m
+    cdef object _msp
+    cdef double* msp      # mass of each species, where every particle has its species' mass
+    cdef readonly bint mass_by_species  # (then the hot loop reads msp[sp[i]], not m[i])
     cdef int64_t* ncoll
     cdef double g[3]
     cdef bint has_g
@@ -431,6 +434,7 @@ cdef class Engine:
         self.sp = <int*>cnp.PyArray_DATA(self._species)
         self._mass = np.array(masses, dtype=np.float64, copy=True)
         self.m = <double*>cnp.PyArray_DATA(self._mass)
+        self._mass_table()
         self._ncoll = _aligned(self.N, np.int64)
         self._perm = np.arange(self.N, dtype=np.int32)
         self.perm = <int*>cnp.PyArray_DATA(self._perm)
@@ -1188,11 +1192,14 @@ cdef class Engine:
 
     # -------------------------------------------------------- neighbour lists
     cdef void _set_capacity(self, int K) noexcept:
-        cdef int i, k
+        """Rows of K entries, the entries kept.  (Only a restored state
+        shrinks them, and its rows replace these at once: a state may have
+        fewer entries per row than this engine's own first lists needed.)"""
+        cdef int kk = min(self.K, K)
         new = _aligned(self.N * K, np.int32, -1)
-        if self.K > 0:
+        if kk > 0:
             old = self._nl.reshape(self.N, self.K)
-            new.reshape(self.N, K)[:, :self.K] = old
+            new.reshape(self.N, K)[:, :kk] = old[:, :kk]
         self._nl = new
         self.nl = <int*>cnp.PyArray_DATA(self._nl)
         self.K = K
@@ -1232,7 +1239,7 @@ cdef class Engine:
 
     cdef inline void _add_entry(self, int i, int entry) noexcept:
         if self.nn[i] >= self.K:
-            self._set_capacity(self.K + self.K // 2)
+            self._set_capacity(self.K + max(4, self.K // 4))
         self.nl[i * self.K + self.nn[i]] = entry
         self.nn[i] += 1
 
@@ -1494,8 +1501,12 @@ cdef class Engine:
             sj = self.sp[j]
             c = call_restitution(self.rule, self.rule_py, KIND_PAIR, self.perm[i], self.perm[j],
                                  si, sj, u, T)
-            mi = self.m[i]
-            mj = self.m[j]
+            if self.mass_by_species:
+                mi = self.msp[si]
+                mj = self.msp[sj]
+            else:
+                mi = self.m[i]
+                mj = self.m[j]
             e0i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
             e0j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
             fi = mj / (mi + mj) * (1.0 + c) * u      # Eq. (1a)
@@ -1532,7 +1543,7 @@ cdef class Engine:
             b.c_contact(T, q.p, q.v, q.r, n, vw)
         for k in range(3):
             u += (q.v[k] - vw[k]) * n[k]
-        mi = self.m[i]
+        mi = self.msp[si] if self.mass_by_species else self.m[i]
         e0 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
         if kind == KIND_BASE and self.base_rest_speed > 0.0 and u < self.base_rest_speed:
             # stabiliser: the sphere moves with the base -> send it off the base
@@ -1679,8 +1690,9 @@ cdef class Engine:
             if self.prefetch_next:
                 # large scenes: everything the collision and both re-predictions read
                 self._prefetch_path(j)
-                prefetch(&self.m[i])
-                prefetch(&self.m[j])
+                if not self.mass_by_species:
+                    prefetch(&self.m[i])
+                    prefetch(&self.m[j])
                 prefetch(&self.sp[i])
                 prefetch(&self.sp[j])
                 if self.use_nl:
@@ -1862,6 +1874,18 @@ cdef class Engine:
             self._link(i)
         self._build_occupancy()
 
+    def _mass_table(self):
+        """Each species' mass, if every particle has its species' mass (the
+        scenes' rule): a collision then reads two entries of a small table
+        instead of two particles' entries of the mass array."""
+        S = max(self.S, int(self._species.max()) + 1 if self.N else 1)
+        msp = np.zeros(S, dtype=np.float64)
+        if self.N:
+            msp[self._species[::-1]] = self._mass[::-1]     # (the first particle of each)
+        self._msp = msp
+        self.msp = <double*>cnp.PyArray_DATA(self._msp)
+        self.mass_by_species = bool(np.array_equal(msp[self._species], self._mass))
+
     def _update_ci(self):
         """The linear cell index of every particle from its cell coordinates."""
         cc3 = self._R["cc"]
@@ -1951,6 +1975,7 @@ cdef class Engine:
         for k in range(RING_SIZE):
             u = int(st["ring"][k])
             self.ring[k] = int(inv[u]) if u >= 0 else -1
+        self._mass_table()
         self._update_ci()
         self._build_occupancy()
         if self.axis_cache and "CT" not in st:

@@ -616,3 +616,50 @@ def test_more_than_eight_boundaries_run_without_culling():
         assert a.counters[k] == b.counters[k], k
     assert a.counters["wall"] > 100
     np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("neighbour_list", [False, True], ids=["cells", "lists"])
+def test_masses_per_particle_when_not_per_species(neighbour_list):
+    """Collisions read a species' mass from a small table only while every
+    particle has its species' mass; masses set per particle (here through a
+    state) are then read per particle, and momentum is conserved with them."""
+    scene = elastic_box(n=300, eta=0.4, seed=6)
+    sim = granular.Simulation(scene, neighbour_list=neighbour_list)
+    assert sim._engine.mass_by_species
+    state = copy.deepcopy(sim.get_state())
+    state["mass"] = np.where(np.arange(300) % 3 == 0, 4.0, 1.0)
+    heavy = granular.Simulation.from_state(scene, state)     # (the state keeps the mode)
+    eng = heavy._engine
+    assert eng.use_nl == neighbour_list and not eng.mass_by_species
+
+    def momentum():
+        st = eng.get_state()
+        return (st["mass"][:, None] * st["P"][:, 3:6]).sum(axis=0)
+
+    p0 = momentum()
+    heavy.run(events=20_000)
+    assert heavy.counters["pair"] > 1000
+    np.testing.assert_allclose(momentum(), p0, atol=1e-11 * 300 * 4)
+    # the same state with the species' masses back restores the table
+    state["mass"] = np.ones(300)
+    assert granular.Simulation.from_state(scene, state)._engine.mass_by_species
+
+
+def test_state_with_narrower_list_rows_restores():
+    """A state's list rows may be narrower than those the restoring engine's
+    own first lists needed (its capacity grew on the state's positions): the
+    rows shrink to the state's, and the run continues bit for bit."""
+    scene = elastic_box(n=400, eta=0.5, seed=7)
+    a = granular.Simulation(scene, neighbour_list=True)
+    a.run(events=5000)
+    state = copy.deepcopy(a.get_state())
+    K, nn = a._engine.K, state["nn"]
+    narrow = int(nn.max())
+    assert narrow < K
+    state["nl"] = state["nl"].reshape(400, K)[:, :narrow].ravel().copy()
+    b = granular.Simulation.from_state(scene, state)
+    assert b._engine.K == narrow
+    a.run(events=20_000)
+    b.run(events=20_000)
+    _assert_identical(a, b)
+    assert b._engine.check_calendar()
