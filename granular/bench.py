@@ -193,11 +193,16 @@ def _scaling(args) -> list[dict]:
     return []
 
 
+BENCHMARKS = ("paper", "box", "cost", "scaling", "all")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="granular bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("which", nargs="*", default=["paper", "box"],
-                   choices=["paper", "box", "cost", "scaling", "all"], help="benchmarks to run")
+    # (checked below, not by argparse's choices: argparse checks a "*"
+    # positional given nothing as one value, [], and refused ``granular bench``)
+    p.add_argument("which", nargs="*", metavar="{paper,box,cost,scaling,all}",
+                   help="benchmarks to run (default: paper and box)")
     p.add_argument("--n", type=int, nargs="+", default=[1000, 10_000, 100_000])
     p.add_argument("--eta", type=float, nargs="+", default=[0.3, 0.5])
     p.add_argument("--seed", type=int, default=1)
@@ -209,11 +214,14 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=5, help="timed segments per N (scaling)")
     p.add_argument("--quick", action="store_true", help="small sizes and short runs (smoke test)")
     args = p.parse_args(argv)
+    bad = [w for w in args.which if w not in BENCHMARKS]
+    if bad:
+        p.error(f"which = {bad[0]!r} is not a benchmark: choose from {', '.join(BENCHMARKS)}")
     if args.quick:
         args.n = [1000]
         args.paper_warm, args.paper_collisions = 20.0, 50.0
         args.box_warm, args.box_collisions, args.min_seconds = 5.0, 10.0, 0.0
-    which = set(args.which)
+    which = set(args.which) or {"paper", "box"}
     if "all" in which:
         which = {"paper", "box", "cost"}
     for name, fn in (("paper", _paper), ("box", _box), ("cost", _cost), ("scaling", _scaling)):

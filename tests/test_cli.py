@@ -173,3 +173,26 @@ def test_bench_scaling_prints_growth(capsys):
     assert rows[0]["growth"] == 1.0 and rows[0]["log_n_growth"] == 1.0
     assert rows[1]["log_n_growth"] == round(math.log(216) / math.log(64), 3)
     assert all(r["ns_per_collision"] > 0 and r["collisions"] > 0 for r in rows)
+
+
+def test_bench_without_arguments_runs_paper_and_box(capsys):
+    """``python -m granular.bench`` alone (the issue's command) runs the
+    paper's scene and the box (here quick, one packing)."""
+    import json
+
+    from granular import bench
+
+    assert bench.main(["--quick", "--eta", "0.3"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.strip()]
+    assert [r["scene"].split("_")[0] for r in rows] == ["paper", "box"]
+    for r in rows:
+        assert {"scene", "n", "packing_fraction", "events", "collisions", "seconds",
+                "events_per_s", "collisions_per_s"} <= set(r)
+
+
+def test_bench_refuses_an_unknown_benchmark(capsys):
+    from granular import bench
+
+    with pytest.raises(SystemExit):
+        bench.main(["paperr"])
+    assert "which = 'paperr' is not a benchmark" in capsys.readouterr().err
