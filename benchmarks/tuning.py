@@ -43,7 +43,7 @@ def _race(sims, rounds, collisions):
 def modes(n, eta, args):
     sims = {"cells": Simulation(box_scene(n, eta, seed=args.seed), neighbour_list=False),
             "lists": Simulation(box_scene(n, eta, seed=args.seed), neighbour_list=True)}
-    auto = Simulation(box_scene(n, eta, seed=args.seed))._engine.use_nl
+    auto = Simulation._choose_shell(box_scene(n, eta, seed=args.seed), "auto") > 0.0
     for sim in sims.values():
         sim.run(collisions_per_particle=args.warm)
     ns = _race(sims, args.rounds, args.collisions)

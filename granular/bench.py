@@ -201,7 +201,7 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     # (checked below, not by argparse's choices: argparse checks a "*"
     # positional given nothing as one value, [], and refused ``granular bench``)
-    p.add_argument("which", nargs="*", metavar="{paper,box,cost,scaling,all}",
+    p.add_argument("which", nargs="*", metavar="{" + ",".join(BENCHMARKS) + "}",
                    help="benchmarks to run (default: paper and box)")
     p.add_argument("--n", type=int, nargs="+", default=[1000, 10_000, 100_000])
     p.add_argument("--eta", type=float, nargs="+", default=[0.3, 0.5])
