@@ -29,8 +29,8 @@ import ctypes
 import numpy as np
 cimport numpy as cnp
 from cpython.ref cimport PyObject
-from libc.math cimport sqrt, floor, fabs, INFINITY
-from libc.stdint cimport int64_t, uint64_t
+from libc.math cimport sqrt, floor, fabs, nextafterf, INFINITY
+from libc.stdint cimport int64_t, uint32_t, uint64_t
 
 from granular_ext._kinematics cimport first_contact
 from granular_ext._boundaries cimport (Boundary, py_predict, py_contact, KIND_PAIR,
@@ -77,19 +77,33 @@ cdef struct Particle:
     double t        # local clock
     double r        # radius
 
-# a particle's candidate events, one cache line
+# a particle's candidate events, one cache line.  With neighbour lists it
+# also holds the list centre (every prediction of the particle reads it): in
+# single precision, relative to the grid's lower corner.  A centre is only a
+# point the particle stays within shell/2 of, and every use reads the same
+# rounded value, so the list's guarantee is exact (docs/theory.rst).
 cdef struct Ev:
     double pt        # earliest pair collision time
     double pt2       # second earliest pair collision time
     double bt        # earliest boundary contact
     double ct        # next cell crossing / neighbour-list expiry
-    int64_t pc       # partner's collision count when predicted
-    int64_t pc2
+    float x0[3]      # neighbour-list centre - grid lower corner
+    uint32_t pc      # partner's collision count when predicted (its low 32 bits)
+    uint32_t pc2
     int pj           # partner (-1: none)
     int pj2
-    int bk           # boundary index
-    short bre        # boundary event is only a re-check
-    short cd         # crossing direction (2 axis + up), -2 list expiry
+    short bk         # boundary index
+    signed char bre  # boundary event is only a re-check
+    signed char cd   # crossing direction (2 axis + up), -2 list expiry
+
+# with neighbour lists, a particle's list centre (as in its Ev) and radius in
+# single precision, apart: a rebuild's walk reads about 120 of them (16 bytes
+# each) where it would read two lines (event record and particle) per member.
+# The radius is rounded up, so the lists hold a superset of the pairs the
+# exact radii select (for a radius like 0.5, exactly those pairs).
+cdef struct Centre:
+    float x[3]
+    float r
 
 # a walk over the particles of up to 27 cells, the cells' lists side by side
 cdef struct CellWalk:
@@ -155,9 +169,14 @@ cdef struct HEnt:
     int i
     int pad
 
-EV_DTYPE = np.dtype([("pt", "f8"), ("pt2", "f8"), ("bt", "f8"), ("ct", "f8"), ("pc", "i8"),
-                     ("pc2", "i8"), ("pj", "i4"), ("pj2", "i4"), ("bk", "i4"), ("bre", "i2"),
-                     ("cd", "i2")])
+EV_DTYPE = np.dtype([("pt", "f8"), ("pt2", "f8"), ("bt", "f8"), ("ct", "f8"), ("x0", "f4", 3),
+                     ("pc", "u4"), ("pc2", "u4"), ("pj", "i4"), ("pj2", "i4"), ("bk", "i2"),
+                     ("bre", "i1"), ("cd", "i1")])
+# the record of states saved before the list centre moved into it (engine
+# 0.1.0+loop8 and earlier; the centres were the state's "X0")
+LEGACY_EV_DTYPE = np.dtype([("pt", "f8"), ("pt2", "f8"), ("bt", "f8"), ("ct", "f8"), ("pc", "i8"),
+                            ("pc2", "i8"), ("pj", "i4"), ("pj2", "i4"), ("bk", "i4"),
+                            ("bre", "i2"), ("cd", "i2")])
 CALENDAR_DTYPE = np.dtype([("k", "f8"), ("i", "i4"), ("pad", "i4")])
 
 # event types
@@ -284,6 +303,15 @@ def _aligned(shape, dtype, fill=0, int lead=0):
     return arr[lead:].reshape(shape)
 
 
+def _from_legacy_events(E):
+    """A legacy state's candidate events in this build's record (the list
+    centres are filled in when the lists are recentred)."""
+    out = np.zeros(E.shape, dtype=EV_DTYPE)
+    for name in LEGACY_EV_DTYPE.names:
+        out[name] = E[name] if name not in ("pc", "pc2") else E[name] & 0xFFFFFFFF
+    return out
+
+
 def _repack_list_entries(nl, shift):
     """List entries of a saved state in this build's packing.  ``shift`` is the
     state's NL_SHIFT; None for states from before it was saved, whose entries
@@ -397,10 +425,10 @@ cdef class Engine:
     cdef int hint         # (large scenes) the runner-up of the event in hand, -1 if none
     cdef readonly double shell
     cdef readonly int K
-    cdef object _nl, _nn, _X0
+    cdef object _nl, _nn, _C
+    cdef Centre* C        # (lists) per particle: list centre and radius, for the rebuilds' walks
     cdef int* nl          # entries (j << NL_SHIFT) | image-shift code
     cdef int* nn
-    cdef double* X0
     cdef double shv[27][3]
     cdef readonly int64_t n_nlist
     cdef readonly int64_t n_events, n_pair, n_wall, n_base, n_cell, n_recheck
@@ -492,6 +520,8 @@ cdef class Engine:
         self._build_calendar()
         self.bounds = list(boundaries)
         self.n_bounds = len(self.bounds)
+        if self.n_bounds > 32767:
+            raise ValueError(f"boundaries: {self.n_bounds} given, at most 32767 allowed")
         holder = np.zeros(max(1, self.n_bounds), dtype=np.intp)
         for k in range(self.n_bounds):
             holder[k] = <Py_ssize_t><PyObject*>self.bounds[k]
@@ -535,17 +565,16 @@ cdef class Engine:
             self.shv[sc][1] = (((sc // 3) % 3) - 1) * self.box[1]
             self.shv[sc][2] = ((sc // 9) - 1) * self.box[2]
         if self.use_nl:
-            self._X0 = _aligned(3 * self.N, np.float64)
-            self.X0 = <double*>cnp.PyArray_DATA(self._X0)
             self._nn = _aligned(self.N, np.int32)
             self.nn = <int*>cnp.PyArray_DATA(self._nn)
+            self._C = _aligned((self.N, 4), np.float32)
+            self.C = <Centre*>cnp.PyArray_DATA(self._C)
             self._set_capacity(16)
             for i in range(self.N):
                 self._wrap(i)
-                for k in range(3):
-                    self.X0[3 * i + k] = self.P[i].p[k]
+                self._set_centre(i)
         else:
-            self._X0 = np.zeros(0)
+            self._C = np.zeros((0, 4), dtype=np.float32)
             self._nn = np.zeros(0, dtype=np.int32)
             self._nl = np.zeros(0, dtype=np.int32)
         self.axis_cache = self.has_g and not self.use_nl
@@ -1247,9 +1276,9 @@ cdef class Engine:
         """Find the partners of i's list centre in the 27 cells around it and
         enter the pair in both lists (at start-up only pairs j > i)."""
         cdef int j, code
-        cdef double dx, dy, dz, reach, ri = self.P[i].r
-        cdef double* Xi = &self.X0[3 * i]
-        cdef double* Xj
+        cdef Centre* ci = &self.C[i]
+        cdef Centre* cj
+        cdef double dx, dy, dz, reach, ri = ci.r
         cdef CellWalk cw
         cdef Periodic codes     # (the tables' codes: CENTRE throughout in a closed container)
         codes.unused = 0
@@ -1260,14 +1289,32 @@ cdef class Engine:
             if j < 0:
                 break
             if j != i and (not only_higher or j > i):
-                Xj = &self.X0[3 * j]
-                dx = Xi[0] - Xj[0] - self.shv[code][0]
-                dy = Xi[1] - Xj[1] - self.shv[code][1]
-                dz = Xi[2] - Xj[2] - self.shv[code][2]
-                reach = ri + self.P[j].r + self.shell
+                cj = &self.C[j]          # (in double: exact differences)
+                dx = <double>ci.x[0] - <double>cj.x[0] - self.shv[code][0]
+                dy = <double>ci.x[1] - <double>cj.x[1] - self.shv[code][1]
+                dz = <double>ci.x[2] - <double>cj.x[2] - self.shv[code][2]
+                reach = ri + <double>cj.r + self.shell
                 if dx * dx + dy * dy + dz * dz < reach * reach:
                     self._add_entry(i, (j << NL_SHIFT) | code)
                     self._add_entry(j, (i << NL_SHIFT) | (26 - code))
+
+    cdef inline void _set_centre(self, int i) noexcept:
+        """i's list centre: its position, rounded to single precision relative
+        to the grid's lower corner."""
+        cdef int k
+        for k in range(3):
+            self.E[i].x0[k] = <float>(self.P[i].p[k] - self.clo[k])
+        self._set_centre_record(i)
+
+    cdef inline void _set_centre_record(self, int i) noexcept:
+        """i's Centre from its Ev's list centre and its radius (rounded up)."""
+        cdef int k
+        cdef float r = <float>self.P[i].r
+        for k in range(3):
+            self.C[i].x[k] = self.E[i].x0[k]
+        if <double>r < self.P[i].r:
+            r = nextafterf(r, INFINITY)
+        self.C[i].r = r
 
     cdef void _remove_entry(self, int j, int i) noexcept:
         cdef int k, n = self.nn[j]
@@ -1287,8 +1334,7 @@ cdef class Engine:
             self._remove_entry(self.nl[i * self.K + k] >> NL_SHIFT, i)
         self.nn[i] = 0
         self._unlink(i)
-        for k in range(3):
-            self.X0[3 * i + k] = self.P[i].p[k]
+        self._set_centre(i)
         self._insert_cell(i)
         self._build_list(i, False)
         self.n_nlist += 1
@@ -1450,8 +1496,9 @@ cdef class Engine:
         cdef Particle* q = &self.P[i]
         cdef double d0 = 0.0, v2 = 0.0, d, g = 0.0, tau, bd
         cdef int k
+        cdef float* x0 = self.E[i].x0
         for k in range(3):
-            d = q.p[k] - self.X0[3 * i + k]
+            d = (q.p[k] - self.clo[k]) - <double>x0[k]
             d0 += d * d
             v2 += q.v[k] * q.v[k]
         if self.has_g:
@@ -1461,7 +1508,7 @@ cdef class Engine:
             # straight flight: exact exit of the sphere |D0 + v tau| = shell / 2
             bd = 0.0
             for k in range(3):
-                bd += (q.p[k] - self.X0[3 * i + k]) * q.v[k]
+                bd += ((q.p[k] - self.clo[k]) - <double>x0[k]) * q.v[k]
             tau = first_contact(0.25 * self.shell * self.shell - d0, -2.0 * bd, -v2)
         self.E[i].ct = q.t + tau
         self.E[i].cd = -2
@@ -1690,6 +1737,7 @@ cdef class Engine:
             if self.prefetch_next:
                 # large scenes: everything the collision and both re-predictions read
                 self._prefetch_path(j)
+                prefetch(&self.E[j])
                 if not self.mass_by_species:
                     prefetch(&self.m[i])
                     prefetch(&self.m[j])
@@ -1698,17 +1746,15 @@ cdef class Engine:
                 if self.use_nl:
                     self._prefetch_row(i)
                     self._prefetch_row(j)
-                    prefetch(&self.X0[3 * i])
-                    prefetch(&self.X0[3 * j])
                 else:
                     prefetch(&self.R[j].cc[0])
             elif self.use_nl:
                 prefetch(&self.nl[i * self.K])      # the first line of both lists
                 prefetch(&self.nl[j * self.K])
-            if self.ncoll[j] != self.E[i].pc:
+            if <uint32_t>self.ncoll[j] != self.E[i].pc:
                 self.n_stale += 1
                 j = self.E[i].pj2
-                if j >= 0 and self.ncoll[j] == self.E[i].pc2:
+                if j >= 0 and <uint32_t>self.ncoll[j] == self.E[i].pc2:
                     # the second candidate is still valid and no other can be earlier
                     self.E[i].pt = self.E[i].pt2
                     self.E[i].pj = j
@@ -1860,9 +1906,8 @@ cdef class Engine:
             m = arr >= 0
             arr[m] = old2new[arr[m]]
         if self.use_nl:
-            X = self._X0.reshape(N, 3)
-            X[...] = X[order]
             self._nn[...] = self._nn[order]
+            self._C[...] = self._C[order]
             L = self._nl.reshape(N, self.K)
             L[...] = L[order]
             m = L >= 0
@@ -1894,7 +1939,7 @@ cdef class Engine:
     cdef dict _arrays(self):
         return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
                 "ncoll": self._ncoll, "head": self._head, "E": self._E, "lc": self._lc,
-                "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn, "X0": self._X0}
+                "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn}
 
     def _record_state(self):
         """The cell records in the state's format (separate arrays, as
@@ -1952,6 +1997,9 @@ cdef class Engine:
 
     def set_state(self, st):
         cdef int i, k
+        legacy = np.asarray(st["E"]).dtype == LEGACY_EV_DTYPE
+        if legacy:
+            st = dict(st, E=_from_legacy_events(np.asarray(st["E"])))
         if "nl" in st and self.use_nl and np.asarray(st["nl"]).shape != self._nl.shape:
             self._set_capacity(np.asarray(st["nl"]).shape[0] // self.N)
         self._load_record_state(st)
@@ -1978,6 +2026,12 @@ cdef class Engine:
         self._mass_table()
         self._update_ci()
         self._build_occupancy()
+        if self.use_nl:
+            if legacy:
+                self._recentre_lists()
+            else:
+                for i in range(self.N):
+                    self._set_centre_record(i)
         if self.axis_cache and "CT" not in st:
             # each axis's crossing from the stored state (E keeps the stored
             # earliest one, so the calendar stays as it was)
@@ -1987,6 +2041,24 @@ cdef class Engine:
         # the calendar is a function of E (states before the winner tree
         # stored a heap, "H" and "hp": it is not needed)
         self._build_calendar()
+
+    def _recentre_lists(self):
+        """Every list built afresh, centred on its particle's present position
+        (a state from before the centres were rounded: its centres are not
+        this build's), and every particle's candidates predicted again."""
+        cdef int i
+        self._nn[...] = 0
+        for i in range(self.N):
+            self._advance(i, self.t_now)
+            self._wrap(i)
+            self._set_centre(i)
+        self._head[...] = -1
+        for i in range(self.N):
+            self._insert_cell(i)
+        for i in range(self.N):
+            self._build_list(i, True)
+        for i in range(self.N):
+            self._predict_full(i)
 
     def check_calendar(self):
         """Debug: whether the tree kept up by the event loop's updates is the

@@ -330,6 +330,41 @@ def test_checkpoint_from_before_the_shift_encoding_still_loads():
     _assert_identical(a, b)
 
 
+def test_checkpoint_from_before_the_centres_moved_into_the_events_still_loads():
+    """States written before the neighbour-list centres moved into the
+    candidate-event record (engine 0.1.0+loop8 and earlier) held "E" in the old
+    record and the centres as "X0": they load with every list recentred, and
+    the run goes on without overlaps and without losing energy."""
+    from scipy.spatial import cKDTree
+    from granular_ext._loop import EV_DTYPE, LEGACY_EV_DTYPE
+
+    scene = elastic_box(n=300)
+    a = granular.Simulation(scene, neighbour_list=True)
+    a.run(events=3000)
+    state = copy.deepcopy(a.get_state())
+    assert state["E"].dtype == EV_DTYPE and "X0" not in state
+    legacy = np.zeros(state["E"].shape, dtype=LEGACY_EV_DTYPE)
+    for name in LEGACY_EV_DTYPE.names:
+        legacy[name] = state["E"][name]
+    state["E"] = legacy
+    state["X0"] = np.ascontiguousarray(a.positions).reshape(-1)     # (any centres: replaced)
+    b = granular.Simulation.from_state(scene, state)
+    assert b._engine.check_calendar()
+    assert b.time == a.time
+    m = b.masses
+    e0 = 0.5 * np.sum(m * np.sum(b.velocities ** 2, axis=1))
+    p0 = np.sum(m[:, None] * b.velocities, axis=0)
+    b.run(events=20_000)
+    assert b.counters["events"] == 23_000
+    assert b._engine.check_calendar()
+    e1 = 0.5 * np.sum(m * np.sum(b.velocities ** 2, axis=1))
+    assert e1 == pytest.approx(e0, rel=1e-10)
+    np.testing.assert_allclose(np.sum(m[:, None] * b.velocities, axis=0), p0, atol=1e-10 * np.sqrt(e0))
+    L = np.asarray(scene.container.lengths, dtype=float)
+    d, _ = cKDTree(np.mod(b.positions, L), boxsize=L).query(np.mod(b.positions, L), k=2)
+    assert d[:, 1].min() >= scene.max_diameter * (1 - 1e-9)
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 16, 17, 65, 300])
 def test_calendar_is_consistent_for_any_size(n):
     """The calendar is a 4-ary winner tree padded to a power of 4: for sizes
