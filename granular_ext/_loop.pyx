@@ -71,11 +71,15 @@ cdef extern from *:
     """
     int argmin3 "granular_argmin3" (double k0, double k1, double k2) noexcept nogil
 
+# a particle's record: what a pair prediction reads of each candidate.  The
+# candidate's collision count is here because the best candidates' counts are
+# kept for invalidation: they come with the line the prediction reads anyway.
 cdef struct Particle:
     double p[3]     # position at local time t
     double v[3]     # velocity at local time t
     double t        # local clock
-    double r        # radius
+    uint32_t nc     # collision count, low 32 bits (the high ones are in Engine.nch)
+    int rc          # radius class: the radius is rtab[rc]
 
 # a particle's candidate events, one cache line.  With neighbour lists it
 # also holds the list centre (every prediction of the particle reads it): in
@@ -343,7 +347,8 @@ cdef class Engine:
     cdef readonly int N, S, n_bounds
     cdef readonly double t_now
     # particles
-    cdef object _P, _species, _mass, _ncoll, _perm
+    cdef object _P, _species, _mass, _nch, _perm, _rtab
+    cdef double* rtab     # the radius of each radius class (Particle.rc)
     cdef int* perm        # internal index -> the user's particle index
     cdef public int64_t reorder_every
     cdef int64_t next_reorder
@@ -353,7 +358,7 @@ cdef class Engine:
     cdef object _msp
     cdef double* msp      # mass of each species, where every particle has its species' mass
     cdef readonly bint mass_by_species  # (then the hot loop reads msp[sp[i]], not m[i])
-    cdef int64_t* ncoll
+    cdef uint32_t* nch    # each particle's collision count / 2^32 (the low bits are in its record)
     cdef double g[3]
     cdef bint has_g
     # cells
@@ -453,8 +458,9 @@ cdef class Engine:
         P = _aligned((nrec, 8), np.float64)
         P[:, 0:3] = positions
         P[:, 3:6] = velocities
-        P[:, 7] = radii
         self.N = P.shape[0]
+        self._P = P
+        self._set_radii(np.asarray(radii, dtype=np.float64))
         self.S = n_species
         self._P = P
         self.P = <Particle*>cnp.PyArray_DATA(P)
@@ -463,7 +469,7 @@ cdef class Engine:
         self._mass = np.array(masses, dtype=np.float64, copy=True)
         self.m = <double*>cnp.PyArray_DATA(self._mass)
         self._mass_table()
-        self._ncoll = _aligned(self.N, np.int64)
+        self._nch = _aligned(self.N, np.uint32)
         self._perm = np.arange(self.N, dtype=np.int32)
         self.perm = <int*>cnp.PyArray_DATA(self._perm)
         # renumbering pays only once the records outgrow the core's L2 cache
@@ -472,7 +478,7 @@ cdef class Engine:
         self.reorder_every = 50 * self.N + 10000 if self.N >= PREFETCH_MIN_N else (1 << 62)
         self.next_reorder = self.reorder_every
         self.hint = -1
-        self.ncoll = <int64_t*>cnp.PyArray_DATA(self._ncoll)
+        self.nch = <uint32_t*>cnp.PyArray_DATA(self._nch)
         for k in range(3):
             self.g[k] = float(gravity[k])
             self.nc[k] = int(cell_n[k])
@@ -781,13 +787,43 @@ cdef class Engine:
         return (not self.any_per) and (not lists) and self.nc[0] + 2 <= 64 \
             and self.nc[1] + 2 <= 64
 
+    def _set_radii(self, radii):
+        """Every particle's radius class and the classes' radii (each
+        distinct radius a class: one for a monodisperse scene)."""
+        rtab, rc = np.unique(radii, return_inverse=True)
+        self._rtab = np.ascontiguousarray(rtab if rtab.size else np.zeros(1), dtype=np.float64)
+        self.rtab = <double*>cnp.PyArray_DATA(self._rtab)
+        words = self._P.view(np.uint32).reshape(self.N, 16)
+        words[:, 15] = rc.astype(np.int32).view(np.uint32)
+
+    def _set_counts(self, counts):
+        """Every particle's collision count (internal order): the low 32 bits
+        in its record, the high ones in nch."""
+        counts = np.asarray(counts, dtype=np.int64)
+        self._P.view(np.uint32).reshape(self.N, 16)[:, 14] = (counts & 0xFFFFFFFF).astype(np.uint32)
+        self._nch[...] = (counts >> 32).astype(np.uint32)
+
+    def _counts(self):
+        """(N,) every particle's collision count, internal order."""
+        low = self._P.view(np.uint32).reshape(self.N, 16)[:, 14].astype(np.int64)
+        return (self._nch.astype(np.int64) << 32) | low
+
+    def radii(self):
+        """(N,) every particle's radius, in the user's order."""
+        out = np.empty(self.N)
+        out[self._perm] = self._rtab[self._P.view(np.int32).reshape(self.N, 16)[:, 15]]
+        return out
+
+    def _radii_internal(self):
+        return self._rtab[self._P.view(np.int32).reshape(self.N, 16)[:, 15]]
+
     def set_boundary_culling(self, bint on):
         """Switch the per-cell culling of boundary predictions on (the
         default) or off, and predict every particle again (diagnostics and
         tests: the two must give the same events, to rounding)."""
         cdef int i
         if on:
-            self._bmask = self._boundary_masks(float(np.max(self._P[:, 7])) if self.N else 0.0)
+            self._bmask = self._boundary_masks(float(np.max(self._rtab)) if self.N else 0.0)
         else:
             self._bmask = np.full(self._bmask.shape[0], 255, dtype=np.uint8)
             self.cull_boundaries = False
@@ -1164,9 +1200,9 @@ cdef class Engine:
             b = <Boundary>self.bptr[k]
             re = 0
             if self.bpy[k]:
-                tc = py_predict(b, q.t, q.p, q.v, q.r, &re)
+                tc = py_predict(b, q.t, q.p, q.v, self.rtab[q.rc], &re)
             else:
-                tc = b.c_predict(q.t, q.p, q.v, q.r, &re)
+                tc = b.c_predict(q.t, q.p, q.v, self.rtab[q.rc], &re)
             if tc < best:
                 best = tc
                 best_k = k
@@ -1212,10 +1248,10 @@ cdef class Engine:
                                  &best, &partner, &best2, &partner2)
         self.E[i].pt = best if partner >= 0 else INFINITY
         self.E[i].pj = partner
-        self.E[i].pc = self.ncoll[partner] if partner >= 0 else 0
+        self.E[i].pc = self.P[partner].nc if partner >= 0 else 0
         self.E[i].pt2 = best2 if partner2 >= 0 else INFINITY
         self.E[i].pj2 = partner2
-        self.E[i].pc2 = self.ncoll[partner2] if partner2 >= 0 else 0
+        self.E[i].pc2 = self.P[partner2].nc if partner2 >= 0 else 0
         self._schedule(i)
         return 0
 
@@ -1260,7 +1296,6 @@ cdef class Engine:
             j = e.pj
             prefetch(&self.P[j])
             prefetch(&self.E[j])
-            prefetch(&self.ncoll[j])
             if self.use_nl:
                 self._prefetch_row(j)
             else:
@@ -1309,10 +1344,11 @@ cdef class Engine:
     cdef inline void _set_centre_record(self, int i) noexcept:
         """i's Centre from its Ev's list centre and its radius (rounded up)."""
         cdef int k
-        cdef float r = <float>self.P[i].r
+        cdef double ri = self.rtab[self.P[i].rc]
+        cdef float r = <float>ri
         for k in range(3):
             self.C[i].x[k] = self.E[i].x0[k]
-        if <double>r < self.P[i].r:
+        if <double>r < ri:
             r = nextafterf(r, INFINITY)
         self.C[i].r = r
 
@@ -1377,7 +1413,8 @@ cdef class Engine:
         cdef double T = a.t, tb = best[0], tb2 = best2[0], tc, dt, sig, disc
         cdef double dx, dy, dz, dvx, dvy, dvz, bk, ck, ak
         cdef double ax = a.p[0], ay = a.p[1], az = a.p[2]
-        cdef double avx = a.v[0], avy = a.v[1], avz = a.v[2], ar = a.r
+        cdef double avx = a.v[0], avy = a.v[1], avz = a.v[2], ar = self.rtab[a.rc]
+        cdef double* rtab = self.rtab
         cdef double gx = self.g[0], gy = self.g[1], gz = self.g[2]
         # for bk < 0, bk H2 = -2 bk H >= 0, so ck <= bk H2 keeps every candidate with
         # (ck <= 0) | (ck < -2 bk H) (and ck = -2 bk H > 0, which the root pass rejects)
@@ -1414,7 +1451,7 @@ cdef class Engine:
                     dvx = avx - (b.v[0] + gx * dt)
                     dvy = avy - (b.v[1] + gy * dt)
                 dvz = avz - (b.v[2] + gz * dt)
-                sig = ar + b.r
+                sig = ar + rtab[b.rc]
                 bk = dx * dvx + dy * dvy + dz * dvz
                 ck = dx * dx + dy * dy + dz * dz - sig * sig
                 B[cnt] = bk
@@ -1441,7 +1478,7 @@ cdef class Engine:
                 dvx = b.v[0] - avx
                 dvy = b.v[1] - avy
                 dvz = b.v[2] - avz
-                sig = ar + b.r
+                sig = ar + rtab[b.rc]
                 bk = dx * dvx + dy * dvy + dz * dvz
                 ck = dx * dx + dy * dy + dz * dz - sig * sig
                 B[cnt] = bk
@@ -1568,8 +1605,12 @@ cdef class Engine:
             self.n_pair += 1
         else:
             self.n_graze += 1
-        self.ncoll[i] += 1
-        self.ncoll[j] += 1
+        self.P[i].nc += 1
+        self.P[j].nc += 1
+        if self.P[i].nc == 0:
+            self.nch[i] += 1
+        if self.P[j].nc == 0:
+            self.nch[j] += 1
         self._predict_full(i)
         if self.prefetch_next and self.hint >= 0:
             self._prefetch_hint_partner()
@@ -1585,9 +1626,9 @@ cdef class Engine:
         cdef int k, si = self.sp[i], kind = b.kind
         self._advance(i, T)
         if self.bpy[kb]:
-            py_contact(b, T, q.p, q.v, q.r, n, vw)
+            py_contact(b, T, q.p, q.v, self.rtab[q.rc], n, vw)
         else:
-            b.c_contact(T, q.p, q.v, q.r, n, vw)
+            b.c_contact(T, q.p, q.v, self.rtab[q.rc], n, vw)
         for k in range(3):
             u += (q.v[k] - vw[k]) * n[k]
         mi = self.msp[si] if self.mass_by_species else self.m[i]
@@ -1626,7 +1667,9 @@ cdef class Engine:
                 self.n_base += 1
         else:
             self.n_graze += 1
-        self.ncoll[i] += 1
+        self.P[i].nc += 1
+        if self.P[i].nc == 0:
+            self.nch[i] += 1
         self._predict_full(i)
         return 0
 
@@ -1681,12 +1724,12 @@ cdef class Engine:
                 if partner2 == self.E[i].pj and best2 == self.E[i].pt:
                     self.E[i].pc2 = self.E[i].pc        # the old earliest became second
                 elif partner2 >= 0:
-                    self.E[i].pc2 = self.ncoll[partner2]
+                    self.E[i].pc2 = self.P[partner2].nc
                 self.E[i].pt = best
                 self.E[i].pj = partner
-                self.E[i].pc = self.ncoll[partner]
+                self.E[i].pc = self.P[partner].nc
             elif partner2 != self.E[i].pj2 or best2 != self.E[i].pt2:
-                self.E[i].pc2 = self.ncoll[partner2]
+                self.E[i].pc2 = self.P[partner2].nc
             self.E[i].pt2 = best2
             self.E[i].pj2 = partner2
         if self.axis_cache:
@@ -1751,10 +1794,10 @@ cdef class Engine:
             elif self.use_nl:
                 prefetch(&self.nl[i * self.K])      # the first line of both lists
                 prefetch(&self.nl[j * self.K])
-            if <uint32_t>self.ncoll[j] != self.E[i].pc:
+            if self.P[j].nc != self.E[i].pc:
                 self.n_stale += 1
                 j = self.E[i].pj2
-                if j >= 0 and <uint32_t>self.ncoll[j] == self.E[i].pc2:
+                if j >= 0 and self.P[j].nc == self.E[i].pc2:
                     # the second candidate is still valid and no other can be earlier
                     self.E[i].pt = self.E[i].pt2
                     self.E[i].pj = j
@@ -1876,7 +1919,7 @@ cdef class Engine:
 
     def particle_collision_counts(self):
         out = np.empty(self.N, dtype=np.int64)
-        out[self._perm] = self._ncoll
+        out[self._perm] = self._counts()
         return out
 
     def reorder(self):
@@ -1899,7 +1942,9 @@ cdef class Engine:
         for i in range(RING_SIZE):
             if self.ring[i] >= 0:
                 self.ring[i] = old2new[self.ring[i]]
-        for arr in (self._P, self._species, self._mass, self._ncoll, self._E, self._perm):
+        words = self._P.view(np.uint64)     # (the records' counts and classes are integers)
+        words[...] = words[order]
+        for arr in (self._species, self._mass, self._nch, self._E, self._perm):
             arr[...] = arr[order]
         self._R[...] = self._R[order]       # (the cell-list links are rebuilt below)
         for arr in (self._E["pj"], self._E["pj2"]):
@@ -1938,7 +1983,7 @@ cdef class Engine:
 
     cdef dict _arrays(self):
         return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
-                "ncoll": self._ncoll, "head": self._head, "E": self._E, "lc": self._lc,
+                "head": self._head, "E": self._E, "lc": self._lc,
                 "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn}
 
     def _record_state(self):
@@ -1984,6 +2029,8 @@ cdef class Engine:
         """Every array and scalar of the loop: restoring it continues the run
         bit for bit."""
         st = {name: np.array(arr) for name, arr in self._arrays().items()}
+        st["P"][:, 7] = self._radii_internal()     # (a state's P holds the radius there)
+        st["ncoll"] = self._counts()
         st.update(self._record_state())
         st["scalars_f"] = np.array([self.t_now, self.win_start_time, self.last_T, self.rate_ref])
         st["scalars_i"] = np.array([self.n_events, self.n_pair, self.n_wall, self.n_base,
@@ -2011,6 +2058,12 @@ cdef class Engine:
                 raise ValueError(f"state array {name!r} has shape {src.shape} / {src.dtype}, "
                                  f"expected {dst.shape} / {dst.dtype}")
             dst[...] = src
+        self._set_radii(np.array(self._P[:, 7]))    # (the state's radii)
+        ncoll = np.asarray(st["ncoll"])
+        if ncoll.shape != (self.N,) or ncoll.dtype != np.int64:
+            raise ValueError(f"state array 'ncoll' has shape {ncoll.shape} / {ncoll.dtype}, "
+                             f"expected {(self.N,)} / int64")
+        self._set_counts(ncoll)
         f = st["scalars_f"]
         self.t_now, self.win_start_time, self.last_T, self.rate_ref = (float(x) for x in f)
         (self.n_events, self.n_pair, self.n_wall, self.n_base, self.n_cell, self.n_recheck,

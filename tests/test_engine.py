@@ -365,6 +365,40 @@ def test_checkpoint_from_before_the_centres_moved_into_the_events_still_loads():
     assert d[:, 1].min() >= scene.max_diameter * (1 - 1e-9)
 
 
+@pytest.mark.parametrize("neighbour_list", [False, True])
+def test_collision_counts_carry_past_32_bits(neighbour_list):
+    """A particle's collision count is kept as 32 low bits in its record (the
+    invalidation compares those) and 32 high bits apart: counts restored just
+    below 2**32 carry over, every particle's count is its share of the
+    collisions, and a state saved after the carry holds the full counts."""
+    scene = elastic_box(n=300, eta=0.4, seed=4)
+    a = granular.Simulation(scene, neighbour_list=neighbour_list)
+    a.run(events=3000)
+    state = copy.deepcopy(a.get_state())
+    offset = 2**32 - 3
+    state["ncoll"] = state["ncoll"] + offset
+    b = granular.Simulation.from_state(scene, state)
+    eng = b._engine
+    before = eng.particle_collision_counts()
+    assert before.dtype == np.int64 and before.min() >= offset
+
+    def collided():
+        c = eng.counters()
+        return c["pair"] + c["graze"]
+
+    c0 = collided()
+    b.run(events=20_000)
+    after = eng.particle_collision_counts()
+    assert (after - before).min() >= 0
+    assert after.max() >= 2**32 + 1                # some carried
+    assert int((after - before).sum()) == 2 * (collided() - c0)
+    saved = b.get_state()
+    user_order = np.empty_like(saved["ncoll"])
+    user_order[saved["perm"]] = saved["ncoll"]
+    np.testing.assert_array_equal(user_order, after)
+    assert eng.check_calendar()
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 16, 17, 65, 300])
 def test_calendar_is_consistent_for_any_size(n):
     """The calendar is a 4-ary winner tree padded to a power of 4: for sizes
