@@ -1786,6 +1786,8 @@ cdef class Engine:
                     prefetch(&self.m[j])
                 prefetch(&self.sp[i])
                 prefetch(&self.sp[j])
+                prefetch(&self.perm[i])     # (the user's indices, for the collision rule)
+                prefetch(&self.perm[j])
                 if self.use_nl:
                     self._prefetch_row(i)
                     self._prefetch_row(j)
