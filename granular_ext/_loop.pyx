@@ -462,7 +462,6 @@ cdef class Engine:
         self._P = P
         self._set_radii(np.asarray(radii, dtype=np.float64))
         self.S = n_species
-        self._P = P
         self.P = <Particle*>cnp.PyArray_DATA(P)
         self._species = np.array(species, dtype=np.int32, copy=True)   # own copies: reordered
         self.sp = <int*>cnp.PyArray_DATA(self._species)
@@ -808,13 +807,8 @@ cdef class Engine:
         low = self._P.view(np.uint32).reshape(self.N, 16)[:, 14].astype(np.int64)
         return (self._nch.astype(np.int64) << 32) | low
 
-    def radii(self):
-        """(N,) every particle's radius, in the user's order."""
-        out = np.empty(self.N)
-        out[self._perm] = self._rtab[self._P.view(np.int32).reshape(self.N, 16)[:, 15]]
-        return out
-
     def _radii_internal(self):
+        """(N,) every particle's radius, internal order."""
         return self._rtab[self._P.view(np.int32).reshape(self.N, 16)[:, 15]]
 
     def set_boundary_culling(self, bint on):

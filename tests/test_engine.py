@@ -399,6 +399,49 @@ def test_collision_counts_carry_past_32_bits(neighbour_list):
     assert eng.check_calendar()
 
 
+def test_lists_hold_every_pair_in_reach_with_radii_single_precision_cannot_hold():
+    """The rebuilds' search reads single-precision radii rounded up: with
+    radii that single precision cannot hold (1.5 mm and 1 mm), every pair
+    whose list centres are closer than the exact r_i + r_j + shell is listed
+    (both ways), and the mixture runs without overlaps."""
+    from scipy.spatial import cKDTree
+
+    d1, d2, n1, n2 = 3e-3, 2e-3, 150, 250
+    L = ((n1 * d1**3 + n2 * d2**3) * math.pi / 6 / 0.3) ** (1 / 3)
+    scene = Scene(species=(Species("big", d1, n1, mass=2.7e-5), Species("small", d2, n2, mass=8e-6)),
+                  restitution=Restitution.uniform(2, pair=1.0, wall=1.0, base=1.0),
+                  container=Box((L, L, L)), gravity=(0.0, 0.0, 0.0),
+                  initial=RandomInitial(seed=3, speed=0.1, placement="lattice"))
+    sim = granular.Simulation(scene, neighbour_list=True)
+    assert all(float(np.float32(d / 2)) != d / 2 for d in (d1, d2))
+    for _ in range(4):
+        sim.run(events=5000)
+        st = sim._engine.get_state()
+        N = len(st["nn"])
+        K = len(st["nl"]) // N
+        x0 = st["E"]["x0"].astype(np.float64)
+        r = st["P"][:, 7]
+        listed = set()
+        for i in range(N):
+            for e in st["nl"][i * K:i * K + st["nn"][i]]:
+                listed.add((i, int(e) >> 5))
+        shell = sim._engine.shell
+        dx = x0[:, None, :] - x0[None, :, :]
+        dx -= L * np.round(dx / L)
+        dist = np.sqrt((dx ** 2).sum(axis=2))
+        reach = r[:, None] + r[None, :] + shell
+        need = np.argwhere((dist < reach) & ~np.eye(N, dtype=bool))
+        assert len(need) > N
+        missing = [(int(i), int(j)) for i, j in need if (int(i), int(j)) not in listed]
+        assert missing == []
+        pos = np.mod(sim.positions, L)
+        dmin = cKDTree(pos, boxsize=L).query_pairs(d1 * 1.01, output_type="ndarray")
+        rr = sim.radii[dmin[:, 0]] + sim.radii[dmin[:, 1]]
+        sep = pos[dmin[:, 0]] - pos[dmin[:, 1]]
+        sep -= L * np.round(sep / L)
+        assert (np.sqrt((sep ** 2).sum(axis=1)) >= rr * (1 - 1e-9)).all()
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 16, 17, 65, 300])
 def test_calendar_is_consistent_for_any_size(n):
     """The calendar is a 4-ary winner tree padded to a power of 4: for sizes
