@@ -398,7 +398,8 @@ cdef class Engine:
                                 # 31 360 cells of the bed in 31 kB, not 250 kB)
     cdef readonly bint cull_boundaries
     # candidate events and the calendar
-    cdef object _E, _H
+    cdef object _E, _H, _LF
+    cdef double* LF       # the calendar's leaves: particle i's key is LF[i] (its index is i)
     cdef Ev* E
     # the calendar: a 4-ary winner tree (node p's children 4p + 1 .. 4p + 4,
     # each node the earliest of its children, the leftmost on ties); particle
@@ -514,14 +515,18 @@ cdef class Engine:
         self.E = <Ev*>cnp.PyArray_DATA(self._E)
         # three entries of padding in front: H[1] starts a cache line, so the 4
         # children 4p+1..4p+4 of any node p share one line
-        self.TD = 0
+        self.TD = 1                     # (at least one level above the leaves)
         while (1 << (2 * self.TD)) < max(self.N, 1):
             self.TD += 1
         self.TB = ((1 << (2 * self.TD)) - 1) // 3
-        self._H = _aligned(self.TB + (1 << (2 * self.TD)), CALENDAR_DTYPE, lead=3)
+        # the nodes above the leaves (at least the root), and the leaves' keys
+        # apart, 8 bytes each: four siblings are half a line
+        self._H = _aligned(self.TB, CALENDAR_DTYPE, lead=3)
         self._H["k"] = INFINITY
         self._H["i"] = -1
         self.H = <HEnt*>cnp.PyArray_DATA(self._H)
+        self._LF = _aligned(1 << (2 * self.TD), np.float64, fill=INFINITY)
+        self.LF = <double*>cnp.PyArray_DATA(self._LF)
         self._build_calendar()
         self.bounds = list(boundaries)
         self.n_bounds = len(self.bounds)
@@ -832,18 +837,20 @@ cdef class Engine:
 
     # -------------------------------------------------------------- calendar
     def _calendar_from_events(self):
-        """The winner tree that the particles' candidate events define (a new
-        array): each leaf keyed by its particle's earliest candidate, each
-        node the leftmost earliest of its four children."""
-        H = np.array(self._H, copy=True)
+        """The winner tree that the particles' candidate events define (new
+        arrays: the nodes above the leaves, and the leaves' keys): each leaf
+        keyed by its particle's earliest candidate, each node the leftmost
+        earliest of its four children."""
         E = self._E
         n = 1 << (2 * self.TD)
-        leaves = H[self.TB:self.TB + n]
-        leaves["k"] = INFINITY
-        leaves["i"] = -1
+        LF = np.full(n, INFINITY)
         if self.N:
-            leaves["k"][:self.N] = np.minimum(np.minimum(E["pt"], E["bt"]), E["ct"])
-            leaves["i"][:self.N] = np.arange(self.N, dtype=np.int32)
+            LF[:self.N] = np.minimum(np.minimum(E["pt"], E["bt"]), E["ct"])
+        # (the whole tree with the leaves as nodes, then the leaves cut off)
+        H = np.zeros(self.TB + n, dtype=CALENDAR_DTYPE)
+        H["k"][self.TB:] = LF
+        H["i"][self.TB:] = np.arange(n, dtype=np.int32)
+        H["i"][self.TB + self.N:] = -1
         lo = self.TB
         while n > 1:
             kids = H[lo:lo + n].reshape(n // 4, 4)
@@ -851,13 +858,15 @@ cdef class Engine:
             up = (lo - 1) // 4
             H[up:up + n // 4] = kids[np.arange(n // 4), w]
             lo, n = up, n // 4
-        return H
+        return H[:self.TB], LF
 
     def _build_calendar(self):
         """The whole winner tree from the candidate events: a pure function of
         the keys, so a restored or renumbered state gets exactly the tree it
         had."""
-        self._H[...] = self._calendar_from_events()
+        H, LF = self._calendar_from_events()
+        self._H[...] = H
+        self._LF[...] = LF
 
     cdef inline void _schedule(self, int i) noexcept:
         """Key i's leaf by its earliest candidate event and replay the
@@ -871,8 +880,15 @@ cdef class Engine:
             key = self.E[i].bt
         if self.E[i].ct < key:
             key = self.E[i].ct
-        pos = self.TB + i
-        H[pos].k = key
+        cdef double* lf
+        cdef int w
+        self.LF[i] = key
+        # the leaves' match: four keys, their particles the group's indices
+        lf = self.LF + (i & ~3)
+        w = argmin4(lf[0], lf[1], lf[2], lf[3])
+        pos = ((self.TB - 1) >> 2) + (i >> 2)
+        H[pos].k = lf[w]
+        H[pos].i = (i & ~3) + w
         while pos > 0:
             parent = (pos - 1) >> 2
             g = H + 4 * parent + 1      # the four siblings, one cache line
@@ -885,11 +901,20 @@ cdef class Engine:
         in the same sixteenth of the tree as the winner (-1 if none)."""
         cdef HEnt* H = self.H
         cdef double best = INFINITY
+        cdef double* lf
         cdef int p = 0, d, c, w, first, nxt = -1
         for d in range(2):
             if d >= self.TD:
                 break
             first = 4 * p + 1
+            if d == self.TD - 1:        # (a small tree: these children are leaves)
+                lf = self.LF + (first - self.TB)
+                w = argmin4(lf[0], lf[1], lf[2], lf[3])
+                for c in range(4):
+                    if c != w and lf[c] < best:
+                        best = lf[c]
+                        nxt = first - self.TB + c
+                break
             w = first + argmin4(H[first].k, H[first + 1].k, H[first + 2].k, H[first + 3].k)
             for c in range(first, first + 4):
                 if c != w and H[c].k < best:
@@ -901,8 +926,10 @@ cdef class Engine:
     cdef inline void _prefetch_path(self, int i) noexcept:
         """Start loading the groups of i's path below the cached top of the
         tree (large scenes: its update comes at the end of the event)."""
-        cdef int pos = self.TB + i, d
-        for d in range(6):
+        cdef int pos, d
+        prefetch(&self.LF[i])
+        pos = ((self.TB - 1) >> 2) + (i >> 2)
+        for d in range(5):
             if pos <= 0:
                 break
             prefetch(&self.H[4 * ((pos - 1) >> 2) + 1])
@@ -2113,4 +2140,5 @@ cdef class Engine:
         """Debug: whether the tree kept up by the event loop's updates is the
         one its candidate events define (every leaf keyed by its particle's
         earliest candidate, every node the leftmost earliest of its children)."""
-        return bool(np.array_equal(self._H, self._calendar_from_events()))
+        H, LF = self._calendar_from_events()
+        return bool(np.array_equal(self._H, H) and np.array_equal(self._LF, LF))
