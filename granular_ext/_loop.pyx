@@ -812,6 +812,11 @@ cdef class Engine:
         low = self._P.view(np.uint32).reshape(self.N, 16)[:, 14].astype(np.int64)
         return (self._nch.astype(np.int64) << 32) | low
 
+    def _centres(self):
+        """Debug: the rebuilds' centre records, (N, 4) single precision:
+        the list centre (as in the event records) and the radius rounded up."""
+        return np.array(self._C, copy=True)
+
     def _radii_internal(self):
         """(N,) every particle's radius, internal order."""
         return self._rtab[self._P.view(np.int32).reshape(self.N, 16)[:, 15]]

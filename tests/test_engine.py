@@ -401,9 +401,11 @@ def test_collision_counts_carry_past_32_bits(neighbour_list):
 
 def test_lists_hold_every_pair_in_reach_with_radii_single_precision_cannot_hold():
     """The rebuilds' search reads single-precision radii rounded up: with
-    radii that single precision cannot hold (1.5 mm and 1 mm), every pair
-    whose list centres are closer than the exact r_i + r_j + shell is listed
-    (both ways), and the mixture runs without overlaps."""
+    radii that single precision cannot hold (1.5 mm and 1 mm) the centre
+    records hold the event records' centres and each radius rounded up by
+    one step (never down), every pair whose list centres are closer than the
+    exact r_i + r_j + shell is listed (both ways), and the mixture runs
+    without overlaps."""
     from scipy.spatial import cKDTree
 
     d1, d2, n1, n2 = 3e-3, 2e-3, 150, 250
@@ -414,6 +416,12 @@ def test_lists_hold_every_pair_in_reach_with_radii_single_precision_cannot_hold(
                   initial=RandomInitial(seed=3, speed=0.1, placement="lattice"))
     sim = granular.Simulation(scene, neighbour_list=True)
     assert all(float(np.float32(d / 2)) != d / 2 for d in (d1, d2))
+    st = sim._engine.get_state()
+    C = sim._engine._centres()
+    np.testing.assert_array_equal(C[:, :3], st["E"]["x0"])     # the same rounded centres
+    r = st["P"][:, 7]
+    assert (C[:, 3].astype(np.float64) >= r).all()              # radii rounded up, by one step
+    assert (np.nextafter(C[:, 3], np.float32(0)).astype(np.float64) < r).all()
     for _ in range(4):
         sim.run(events=5000)
         st = sim._engine.get_state()
