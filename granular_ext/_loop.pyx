@@ -791,25 +791,30 @@ cdef class Engine:
         return (not self.any_per) and (not lists) and self.nc[0] + 2 <= 64 \
             and self.nc[1] + 2 <= 64
 
+    def _record_words(self):
+        """The particle records as (N, 16) 32-bit words (a view): word 14 is
+        the low half of the collision count (Particle.nc), word 15 the
+        radius class (Particle.rc)."""
+        return self._P.view(np.uint32).reshape(self.N, 16)
+
     def _set_radii(self, radii):
         """Every particle's radius class and the classes' radii (each
         distinct radius a class: one for a monodisperse scene)."""
         rtab, rc = np.unique(radii, return_inverse=True)
         self._rtab = np.ascontiguousarray(rtab if rtab.size else np.zeros(1), dtype=np.float64)
         self.rtab = <double*>cnp.PyArray_DATA(self._rtab)
-        words = self._P.view(np.uint32).reshape(self.N, 16)
-        words[:, 15] = rc.astype(np.int32).view(np.uint32)
+        self._record_words()[:, 15] = rc.astype(np.uint32)
 
     def _set_counts(self, counts):
         """Every particle's collision count (internal order): the low 32 bits
         in its record, the high ones in nch."""
         counts = np.asarray(counts, dtype=np.int64)
-        self._P.view(np.uint32).reshape(self.N, 16)[:, 14] = (counts & 0xFFFFFFFF).astype(np.uint32)
+        self._record_words()[:, 14] = (counts & 0xFFFFFFFF).astype(np.uint32)
         self._nch[...] = (counts >> 32).astype(np.uint32)
 
     def _counts(self):
         """(N,) every particle's collision count, internal order."""
-        low = self._P.view(np.uint32).reshape(self.N, 16)[:, 14].astype(np.int64)
+        low = self._record_words()[:, 14].astype(np.int64)
         return (self._nch.astype(np.int64) << 32) | low
 
     def _centres(self):
@@ -819,7 +824,7 @@ cdef class Engine:
 
     def _radii_internal(self):
         """(N,) every particle's radius, internal order."""
-        return self._rtab[self._P.view(np.int32).reshape(self.N, 16)[:, 15]]
+        return self._rtab[self._record_words()[:, 15]]
 
     def set_boundary_culling(self, bint on):
         """Switch the per-cell culling of boundary predictions on (the
