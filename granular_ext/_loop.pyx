@@ -30,7 +30,7 @@ import numpy as np
 cimport numpy as cnp
 from cpython.ref cimport PyObject
 from libc.math cimport sqrt, floor, fabs, nextafterf, INFINITY
-from libc.stdint cimport int64_t, uint32_t, uint64_t
+from libc.stdint cimport int64_t, uint16_t, uint32_t, uint64_t
 
 from granular_ext._kinematics cimport first_contact
 from granular_ext._boundaries cimport (Boundary, py_predict, py_contact, KIND_PAIR,
@@ -73,13 +73,15 @@ cdef extern from *:
 
 # a particle's record: what a pair prediction reads of each candidate.  The
 # candidate's collision count is here because the best candidates' counts are
-# kept for invalidation: they come with the line the prediction reads anyway.
+# kept for invalidation: they come with the line the prediction reads anyway;
+# so is the species, which a collision reads of both partners.
 cdef struct Particle:
     double p[3]     # position at local time t
     double v[3]     # velocity at local time t
     double t        # local clock
     uint32_t nc     # collision count, low 32 bits (the high ones are in Engine.nch)
-    int rc          # radius class: the radius is rtab[rc]
+    uint16_t rc     # radius class: the radius is rtab[rc]
+    uint16_t sp     # species
 
 # a particle's candidate events, one cache line.  With neighbour lists it
 # also holds the list centre (every prediction of the particle reads it): in
@@ -117,24 +119,29 @@ cdef struct CellWalk:
     int q            # position in this round
     int k2           # lists carried to the next round
 
-# a particle's cell record, one cache line: what a cell crossing reads and
-# writes besides the particle itself (its candidate events are in Ev).  The
-# links of the cells' lists are apart (CellLink, 8 bytes): walks follow
-# other particles' links, and 100 000 spheres' links stay in L2 (0.8 MB).
+# a particle's cell record, 16 bytes (four to a cache line): what a cell
+# crossing and a pair prediction's walk read of the particle besides its
+# particle record and its candidate events (Ev).  The links of the cells'
+# lists are apart (CellLink, 8 bytes): walks follow other particles' links,
+# and 100 000 spheres' links stay in L2 (0.8 MB).  Under gravity each axis's
+# next crossing is kept apart too (AxisCache): a box without gravity has no
+# use for it, and 100 000 spheres' cell records take 1.6 MB, not 6.4.
 cdef struct CellRec:
-    double ct[3]     # under gravity (axis_cache): each axis's next crossing time
     int cc[3]        # cell coordinates
     int ci           # linear cell index (derived from cc)
+
+cdef struct AxisCache:
+    double ct[3]     # each axis's next crossing time
     signed char cd[4]   # each axis's crossing direction code (2 axis + up, -1 none)
-    int pad[5]
+    int pad
 
 cdef struct CellLink:
     int nx           # next and previous particle in the cell's list (-1: none)
     int pv
 
-CELLREC_DTYPE = np.dtype({"names": ["ct", "cc", "ci", "cd"],
-                          "formats": [("f8", 3), ("i4", 3), "i4", ("i1", 4)],
-                          "offsets": [0, 24, 36, 40], "itemsize": 64})
+CELLREC_DTYPE = np.dtype([("cc", "i4", 3), ("ci", "i4")])
+AXIS_DTYPE = np.dtype({"names": ["ct", "cd"], "formats": [("f8", 3), ("i1", 4)],
+                       "offsets": [0, 24], "itemsize": 32})
 CELLLINK_DTYPE = np.dtype([("nx", "i4"), ("pv", "i4")])
 
 # one axis's part of a cell walk: up to 3 cell coordinates along the axis, as
@@ -353,11 +360,10 @@ cdef class Engine:
     cdef public int64_t reorder_every
     cdef int64_t next_reorder
     cdef Particle* P
-    cdef int* sp
     cdef double* m
     cdef object _msp
     cdef double* msp      # mass of each species, where every particle has its species' mass
-    cdef readonly bint mass_by_species  # (then the hot loop reads msp[sp[i]], not m[i])
+    cdef readonly bint mass_by_species  # (then the hot loop reads msp[P[i].sp], not m[i])
     cdef uint32_t* nch    # each particle's collision count / 2^32 (the low bits are in its record)
     cdef double g[3]
     cdef bint has_g
@@ -369,8 +375,9 @@ cdef class Engine:
     cdef bint per[3]
     cdef bint any_per     # some axis is periodic (else every image code is CENTRE)
     cdef readonly int layout    # LAYOUT_*: which compiled copy of the walks runs
-    cdef object _head, _R
-    cdef CellRec* R       # per particle: cell, axis crossings
+    cdef object _head, _R, _AX
+    cdef CellRec* R       # per particle: cell
+    cdef AxisCache* AX    # per particle under gravity (axis_cache): each axis's next crossing
     cdef object _LK
     cdef CellLink* LK     # per particle: cell-list links
     cdef int* head
@@ -431,10 +438,10 @@ cdef class Engine:
     cdef int hint         # (large scenes) the runner-up of the event in hand, -1 if none
     cdef readonly double shell
     cdef readonly int K
-    cdef object _nl, _nn, _C
+    cdef object _nl, _C
     cdef Centre* C        # (lists) per particle: list centre and radius, for the rebuilds' walks
-    cdef int* nl          # entries (j << NL_SHIFT) | image-shift code
-    cdef int* nn
+    cdef int* nl          # rows of W words: the count, then entries (j << NL_SHIFT) | image code
+    cdef int W            # row stride, a multiple of 8 words (K = W - 1 entries)
     cdef double shv[27][3]
     cdef readonly int64_t n_nlist
     cdef readonly int64_t n_events, n_pair, n_wall, n_base, n_cell, n_recheck
@@ -465,7 +472,7 @@ cdef class Engine:
         self.S = n_species
         self.P = <Particle*>cnp.PyArray_DATA(P)
         self._species = np.array(species, dtype=np.int32, copy=True)   # own copies: reordered
-        self.sp = <int*>cnp.PyArray_DATA(self._species)
+        self._set_species()
         self._mass = np.array(masses, dtype=np.float64, copy=True)
         self.m = <double*>cnp.PyArray_DATA(self._mass)
         self._mass_table()
@@ -498,8 +505,6 @@ cdef class Engine:
         self._head = np.full(ncells, -1, dtype=np.int32)
         self.head = <int*>cnp.PyArray_DATA(self._head)
         self._R = _aligned(self.N, CELLREC_DTYPE)
-        self._R["ct"] = INFINITY
-        self._R["cd"] = -1
         self.R = <CellRec*>cnp.PyArray_DATA(self._R)
         self._LK = _aligned(self.N, CELLLINK_DTYPE)
         self._LK["nx"] = -1
@@ -574,20 +579,22 @@ cdef class Engine:
             self.shv[sc][0] = ((sc % 3) - 1) * self.box[0]
             self.shv[sc][1] = (((sc // 3) % 3) - 1) * self.box[1]
             self.shv[sc][2] = ((sc // 9) - 1) * self.box[2]
+        self.W = 0
         if self.use_nl:
-            self._nn = _aligned(self.N, np.int32)
-            self.nn = <int*>cnp.PyArray_DATA(self._nn)
             self._C = _aligned((self.N, 4), np.float32)
             self.C = <Centre*>cnp.PyArray_DATA(self._C)
-            self._set_capacity(16)
+            self._set_capacity(15)
             for i in range(self.N):
                 self._wrap(i)
                 self._set_centre(i)
         else:
             self._C = np.zeros((0, 4), dtype=np.float32)
-            self._nn = np.zeros(0, dtype=np.int32)
-            self._nl = np.zeros(0, dtype=np.int32)
+            self._nl = np.zeros((0, 0), dtype=np.int32)
         self.axis_cache = self.has_g and not self.use_nl
+        self._AX = _aligned(self.N if self.axis_cache else 1, AXIS_DTYPE)
+        self._AX["ct"] = INFINITY
+        self._AX["cd"] = -1
+        self.AX = <AxisCache*>cnp.PyArray_DATA(self._AX)
         self._bmask = self._boundary_masks(float(np.max(radii)) if self.N else 0.0)
         self.bmask = <unsigned char*>cnp.PyArray_DATA(self._bmask)
         for i in range(self.N):
@@ -793,17 +800,32 @@ cdef class Engine:
 
     def _record_words(self):
         """The particle records as (N, 16) 32-bit words (a view): word 14 is
-        the low half of the collision count (Particle.nc), word 15 the
-        radius class (Particle.rc)."""
+        the low half of the collision count (Particle.nc), word 15 holds the
+        radius class and the species (see _record_halves)."""
         return self._P.view(np.uint32).reshape(self.N, 16)
+
+    def _record_halves(self):
+        """The particle records as (N, 32) 16-bit words (a view): word 30 is
+        the radius class (Particle.rc), word 31 the species (Particle.sp)."""
+        return self._P.view(np.uint16).reshape(self.N, 32)
 
     def _set_radii(self, radii):
         """Every particle's radius class and the classes' radii (each
         distinct radius a class: one for a monodisperse scene)."""
         rtab, rc = np.unique(radii, return_inverse=True)
+        if rtab.size > 65536:
+            raise ValueError(f"radii: {rtab.size} distinct radii; at most 65 536 are allowed")
         self._rtab = np.ascontiguousarray(rtab if rtab.size else np.zeros(1), dtype=np.float64)
         self.rtab = <double*>cnp.PyArray_DATA(self._rtab)
-        self._record_words()[:, 15] = rc.astype(np.uint32)
+        self._record_halves()[:, 30] = rc.astype(np.uint16)
+
+    def _set_species(self):
+        """Every particle record's species, from the species array."""
+        sp = self._species
+        if self.N and (sp.min() < 0 or sp.max() > 65535):
+            raise ValueError(f"species: values from {sp.min()} to {sp.max()}; "
+                             "each must be from 0 to 65 535")
+        self._record_halves()[:, 31] = sp.astype(np.uint16)
 
     def _set_counts(self, counts):
         """Every particle's collision count (internal order): the low 32 bits
@@ -824,7 +846,7 @@ cdef class Engine:
 
     def _radii_internal(self):
         """(N,) every particle's radius, internal order."""
-        return self._rtab[self._record_words()[:, 15]]
+        return self._rtab[self._record_halves()[:, 30]]
 
     def set_boundary_culling(self, bint on):
         """Switch the per-cell culling of boundary predictions on (the
@@ -1007,14 +1029,14 @@ cdef class Engine:
 
     cdef void _predict_crossing(self, int i) noexcept:
         """i's next cell crossing (E[i].ct, cd).  Under gravity each axis's
-        crossing is kept (CellRec ct, cd), so that a crossing re-predicts only the
+        crossing is kept (AxisCache ct, cd), so that a crossing re-predicts only the
         axis it crossed (_cross_cell); in straight flight (no gravity: no
         cache) the three axes cost a division each."""
         cdef double best = INFINITY, tau
         cdef int k, d, best_dir = -1
         if self.axis_cache:
             for k in range(3):
-                self.R[i].ct[k] = self._axis_crossing(i, k, &self.R[i].cd[k])
+                self.AX[i].ct[k] = self._axis_crossing(i, k, &self.AX[i].cd[k])
             self._crossing_from_axes(i)
             return
         for k in range(3):
@@ -1084,10 +1106,10 @@ cdef class Engine:
     cdef inline void _crossing_from_axes(self, int i) noexcept:
         """E[i].ct, cd: the earliest of the stored per-axis crossings (the
         first axis on ties)."""
-        cdef double* ct = &self.R[i].ct[0]
+        cdef double* ct = &self.AX[i].ct[0]
         cdef int k = argmin3(ct[0], ct[1], ct[2])      # (no branch: the axes are random)
         self.E[i].ct = ct[k]
-        self.E[i].cd = self.R[i].cd[k]
+        self.E[i].cd = self.AX[i].cd[k]
 
     # ------------------------------------------------------------ prediction
     cdef inline void _walk_start(self, CellWalk* cw, AxisList* X, AxisList* Y,
@@ -1288,17 +1310,22 @@ cdef class Engine:
 
     # -------------------------------------------------------- neighbour lists
     cdef void _set_capacity(self, int K) noexcept:
-        """Rows of K entries, the entries kept.  (Only a restored state
-        shrinks them, and its rows replace these at once: a state may have
-        fewer entries per row than this engine's own first lists needed.)"""
-        cdef int kk = min(self.K, K)
-        new = _aligned(self.N * K, np.int32, -1)
-        if kk > 0:
-            old = self._nl.reshape(self.N, self.K)
-            new.reshape(self.N, K)[:, :kk] = old[:, :kk]
+        """Rows of at least K entries, the counts and entries kept.  A row is
+        its count and its entries, W words in all, W a multiple of 8 (32
+        bytes): a list of up to 23 entries is then read from at most two
+        cache lines, count included.  (Only a restored state shrinks them,
+        and its rows replace these at once: a state may have fewer entries
+        per row than this engine's own first lists needed.)"""
+        cdef int W = (K + 8) // 8 * 8
+        cdef int kk = min(self.K, W - 1)
+        new = _aligned((self.N, W), np.int32, -1)
+        new[:, 0] = 0
+        if self.W > 0:
+            new[:, :kk + 1] = self._nl[:, :kk + 1]
         self._nl = new
         self.nl = <int*>cnp.PyArray_DATA(self._nl)
-        self.K = K
+        self.W = W
+        self.K = W - 1
 
     cdef inline void _wrap(self, int i) noexcept:
         cdef int k
@@ -1310,12 +1337,12 @@ cdef class Engine:
                     self.P[i].p[k] -= f * self.box[k]
 
     cdef inline void _prefetch_row(self, int i) noexcept:
-        """Start loading i's neighbour list (its count and every line of its row)."""
+        """Start loading i's neighbour list (every line of its row, count included)."""
         cdef int off
-        prefetch(&self.nn[i])
-        for off in range(0, self.K, 16):
-            prefetch(&self.nl[i * self.K + off])
-        prefetch(&self.nl[i * self.K + self.K - 1])
+        cdef int* row = &self.nl[i * self.W]
+        for off in range(0, self.W, 16):
+            prefetch(row + off)
+        prefetch(row + self.W - 1)
 
     cdef inline void _prefetch_hint_partner(self) noexcept:
         """Mid-event, large scenes: the runner-up's candidate events have
@@ -1333,10 +1360,11 @@ cdef class Engine:
                 prefetch(&self.R[j].cc[0])
 
     cdef inline void _add_entry(self, int i, int entry) noexcept:
-        if self.nn[i] >= self.K:
+        cdef int n = self.nl[i * self.W]
+        if n >= self.K:
             self._set_capacity(self.K + max(4, self.K // 4))
-        self.nl[i * self.K + self.nn[i]] = entry
-        self.nn[i] += 1
+        self.nl[i * self.W + 1 + n] = entry
+        self.nl[i * self.W] = n + 1
 
     cdef void _build_list(self, int i, bint only_higher) noexcept:
         """Find the partners of i's list centre in the 27 cells around it and
@@ -1384,22 +1412,23 @@ cdef class Engine:
         self.C[i].r = r
 
     cdef void _remove_entry(self, int j, int i) noexcept:
-        cdef int k, n = self.nn[j]
-        cdef int* row = &self.nl[j * self.K]
-        for k in range(n):
+        cdef int* row = &self.nl[j * self.W]
+        cdef int k, n = row[0]
+        for k in range(1, n + 1):
             if row[k] >> NL_SHIFT == i:
-                row[k] = row[n - 1]
-                self.nn[j] = n - 1
+                row[k] = row[n]
+                row[0] = n - 1
                 return
 
     cdef int _rebuild(self, int i, double T) except -1:
         """Particle i has moved shell/2 from its list centre: recentre it."""
         cdef int k
+        cdef int* row = &self.nl[i * self.W]
         self._advance(i, T)
         self._wrap(i)
-        for k in range(self.nn[i]):
-            self._remove_entry(self.nl[i * self.K + k] >> NL_SHIFT, i)
-        self.nn[i] = 0
+        for k in range(1, row[0] + 1):
+            self._remove_entry(row[k] >> NL_SHIFT, i)
+        row[0] = 0
         self._unlink(i)
         self._set_centre(i)
         self._insert_cell(i)
@@ -1412,10 +1441,11 @@ cdef class Engine:
                          int* partner2) noexcept:
         """Earliest two pair collisions of i with its listed neighbours: the
         list row is evaluated in place, 64 entries at a time."""
-        cdef int* row = &self.nl[i * self.K]
-        cdef int n = self.nn[i], k, m, start = 0
+        cdef int* row = &self.nl[i * self.W]
+        cdef int n = row[0], k, m, start = 0
         cdef Periodic codes     # (the entries carry their codes)
         codes.unused = 0
+        row += 1                # (the entries follow the count)
         if self.prefetch_next:
             # large scenes: start loading every candidate's record first
             for k in range(n):
@@ -1612,8 +1642,8 @@ cdef class Engine:
             n[k] /= d
             u += (a.v[k] - b.v[k]) * n[k]
         if u > 0.0:
-            si = self.sp[i]
-            sj = self.sp[j]
+            si = a.sp
+            sj = b.sp
             c = call_restitution(self.rule, self.rule_py, KIND_PAIR, self.perm[i], self.perm[j],
                                  si, sj, u, T)
             if self.mass_by_species:
@@ -1654,7 +1684,7 @@ cdef class Engine:
         cdef double n[3]
         cdef double vw[3]
         cdef double u = 0.0, c, e0, e1, e2, s, sep, mi
-        cdef int k, si = self.sp[i], kind = b.kind
+        cdef int k, si = q.sp, kind = b.kind
         self._advance(i, T)
         if self.bpy[kb]:
             py_contact(b, T, q.p, q.v, self.rtab[q.rc], n, vw)
@@ -1765,7 +1795,7 @@ cdef class Engine:
             self.E[i].pj2 = partner2
         if self.axis_cache:
             # the other axes' crossings are unchanged: same parabola
-            self.R[i].ct[k] = self._axis_crossing(i, k, &self.R[i].cd[k])
+            self.AX[i].ct[k] = self._axis_crossing(i, k, &self.AX[i].cd[k])
             self._crossing_from_axes(i)
         else:
             self._predict_crossing(i)
@@ -1815,8 +1845,6 @@ cdef class Engine:
                 if not self.mass_by_species:
                     prefetch(&self.m[i])
                     prefetch(&self.m[j])
-                prefetch(&self.sp[i])
-                prefetch(&self.sp[j])
                 prefetch(&self.perm[i])     # (the user's indices, for the collision rule)
                 prefetch(&self.perm[j])
                 if self.use_nl:
@@ -1825,8 +1853,8 @@ cdef class Engine:
                 else:
                     prefetch(&self.R[j].cc[0])
             elif self.use_nl:
-                prefetch(&self.nl[i * self.K])      # the first line of both lists
-                prefetch(&self.nl[j * self.K])
+                prefetch(&self.nl[i * self.W])      # the first line of both lists
+                prefetch(&self.nl[j * self.W])
             if self.P[j].nc != self.E[i].pc:
                 self.n_stale += 1
                 j = self.E[i].pj2
@@ -1980,14 +2008,15 @@ cdef class Engine:
         for arr in (self._species, self._mass, self._nch, self._E, self._perm):
             arr[...] = arr[order]
         self._R[...] = self._R[order]       # (the cell-list links are rebuilt below)
+        if self.axis_cache:
+            self._AX[...] = self._AX[order]
         for arr in (self._E["pj"], self._E["pj2"]):
             m = arr >= 0
             arr[m] = old2new[arr[m]]
         if self.use_nl:
-            self._nn[...] = self._nn[order]
             self._C[...] = self._C[order]
-            L = self._nl.reshape(N, self.K)
-            L[...] = L[order]
+            self._nl[...] = self._nl[order]
+            L = self._nl[:, 1:]             # (column 0: the counts)
             m = L >= 0
             L[m] = (old2new[L[m] >> NL_SHIFT] << NL_SHIFT) | (L[m] & NL_MASK)
         self._update_ci()
@@ -2017,7 +2046,7 @@ cdef class Engine:
     cdef dict _arrays(self):
         return {"P": self._P, "species": self._species, "mass": self._mass, "perm": self._perm,
                 "head": self._head, "E": self._E, "lc": self._lc,
-                "le": self._le, "lec": self._lec, "nl": self._nl, "nn": self._nn}
+                "le": self._le, "lec": self._lec}
 
     def _record_state(self):
         """The cell records in the state's format (separate arrays, as
@@ -2029,9 +2058,9 @@ cdef class Engine:
               "cc": np.array(R["cc"]).reshape(-1)}
         if self.axis_cache:
             ct = np.full((N, 4), INFINITY)
-            ct[:, :3] = R["ct"]
+            ct[:, :3] = self._AX["ct"]
             st["CT"] = ct.reshape(-1)
-            st["CD"] = np.array(R["cd"]).reshape(-1)
+            st["CD"] = np.array(self._AX["cd"]).reshape(-1)
         else:
             st["CT"] = np.full(4, INFINITY)
             st["CD"] = np.full(4, -1, dtype=np.int8)
@@ -2054,9 +2083,9 @@ cdef class Engine:
         self._LK["pv"] = st["cprev"]
         R["cc"] = np.asarray(st["cc"]).reshape(N, 3)
         if self.axis_cache and "CT" in st:
-            R["ct"] = np.asarray(st["CT"]).reshape(N, 4)[:, :3]
+            self._AX["ct"] = np.asarray(st["CT"]).reshape(N, 4)[:, :3]
         if self.axis_cache and "CD" in st:
-            R["cd"] = np.asarray(st["CD"]).reshape(N, 4)
+            self._AX["cd"] = np.asarray(st["CD"]).reshape(N, 4)
 
     def get_state(self):
         """Every array and scalar of the loop: restoring it continues the run
@@ -2072,6 +2101,12 @@ cdef class Engine:
                                     self.win_start_events, self.ring_pos, self.next_reorder,
                                     self.reorder_every, self.n_nlist], dtype=np.int64)
         st["ring"] = self._ring_user()      # (the user's indices, as before)
+        # the lists in the state's format: (N K,) entries and (N,) counts apart
+        if self.use_nl:
+            st["nl"] = np.array(self._nl[:, 1:]).reshape(-1)
+            st["nn"] = np.array(self._nl[:, 0])
+        else:
+            st["nl"], st["nn"] = np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int32)
         st["nl_shift"] = np.array(NL_SHIFT, dtype=np.int32)
         return st
 
@@ -2080,18 +2115,16 @@ cdef class Engine:
         legacy = np.asarray(st["E"]).dtype == LEGACY_EV_DTYPE
         if legacy:
             st = dict(st, E=_from_legacy_events(np.asarray(st["E"])))
-        if "nl" in st and self.use_nl and np.asarray(st["nl"]).shape != self._nl.shape:
-            self._set_capacity(np.asarray(st["nl"]).shape[0] // self.N)
         self._load_record_state(st)
+        self._load_lists(st)
         for name, dst in self._arrays().items():
             src = np.asarray(st[name])
-            if name == "nl" and src.size:
-                src = _repack_list_entries(src, int(st["nl_shift"]) if "nl_shift" in st else None)
             if src.shape != dst.shape or src.dtype != dst.dtype:
                 raise ValueError(f"state array {name!r} has shape {src.shape} / {src.dtype}, "
                                  f"expected {dst.shape} / {dst.dtype}")
             dst[...] = src
         self._set_radii(np.array(self._P[:, 7]))    # (the state's radii)
+        self._set_species()
         ncoll = np.asarray(st["ncoll"])
         if ncoll.shape != (self.N,) or ncoll.dtype != np.int64:
             raise ValueError(f"state array 'ncoll' has shape {ncoll.shape} / {ncoll.dtype}, "
@@ -2123,17 +2156,46 @@ cdef class Engine:
             # earliest one, so the calendar stays as it was)
             for i in range(self.N):
                 for k in range(3):
-                    self.R[i].ct[k] = self._axis_crossing(i, k, &self.R[i].cd[k])
+                    self.AX[i].ct[k] = self._axis_crossing(i, k, &self.AX[i].cd[k])
         # the calendar is a function of E (states before the winner tree
         # stored a heap, "H" and "hp": it is not needed)
         self._build_calendar()
+
+    def _load_lists(self, st):
+        """The state's lists ("nl": N K entries, K its own; "nn": N counts)
+        in rows of this engine, K entries or a few more."""
+        cdef int N = self.N
+        nl, nn = np.asarray(st["nl"]), np.asarray(st["nn"])
+        if not self.use_nl:
+            for name, a in (("nl", nl), ("nn", nn)):
+                if a.shape != (0,) or a.dtype != np.int32:
+                    raise ValueError(f"state array {name!r} has shape {a.shape} / {a.dtype}, "
+                                     "expected (0,) / int32 (no neighbour lists)")
+            return
+        if nn.shape != (N,) or nn.dtype != np.int32:
+            raise ValueError(f"state array 'nn' has shape {nn.shape} / {nn.dtype}, "
+                             f"expected {(N,)} / int32")
+        if nl.ndim != 1 or nl.dtype != np.int32 or (N == 0 and nl.size) or (N and (
+                nl.size % N or nn.max() > nl.size // N or nn.min() < 0)):
+            raise ValueError(f"state array 'nl' has shape {nl.shape} / {nl.dtype}, expected "
+                             f"(N K,) / int32 with N = {N} and K at least the largest count "
+                             f"in 'nn' ({nn.max() if N else 0})")
+        if N == 0:
+            return
+        K = nl.size // N
+        nl = _repack_list_entries(nl, int(st["nl_shift"]) if "nl_shift" in st else None)
+        self._set_capacity(K)
+        rows = self._nl
+        rows[:, 0] = nn
+        rows[:, 1:K + 1] = nl.reshape(N, K)
+        rows[:, K + 1:] = -1
 
     def _recentre_lists(self):
         """Every list built afresh, centred on its particle's present position
         (a state from before the centres were rounded: its centres are not
         this build's), and every particle's candidates predicted again."""
         cdef int i
-        self._nn[...] = 0
+        self._nl[:, 0] = 0
         for i in range(self.N):
             self._advance(i, self.t_now)
             self._wrap(i)

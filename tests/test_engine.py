@@ -501,6 +501,11 @@ def test_renumbering_changes_no_physics():
     a._engine.reorder()
     assert not np.array_equal(a._engine.get_state()["perm"], perm)      # (it did renumber)
     assert a._engine.recent_particles() == recent           # the user's indices
+    halves = a._engine._record_halves()                     # the records' species and radii
+    state = a._engine.get_state()
+    np.testing.assert_array_equal(halves[:, 31], state["species"])
+    radius = np.array([0.5 * sp.diameter for sp in scene.species])
+    np.testing.assert_array_equal(a._engine._radii_internal(), radius[state["species"]])
     np.testing.assert_array_equal(a.positions, x)
     np.testing.assert_array_equal(a.velocities, v)
     assert a._engine.check_calendar()
@@ -768,7 +773,8 @@ def test_masses_per_particle_when_not_per_species(neighbour_list):
 def test_state_with_narrower_list_rows_restores():
     """A state's list rows may be narrower than those the restoring engine's
     own first lists needed (its capacity grew on the state's positions): the
-    rows shrink to the state's, and the run continues bit for bit."""
+    rows shrink to the state's width (rounded up to whole 32-byte blocks,
+    count included), and the run continues bit for bit."""
     scene = elastic_box(n=400, eta=0.5, seed=7)
     a = granular.Simulation(scene, neighbour_list=True)
     a.run(events=5000)
@@ -778,7 +784,7 @@ def test_state_with_narrower_list_rows_restores():
     assert narrow < K
     state["nl"] = state["nl"].reshape(400, K)[:, :narrow].ravel().copy()
     b = granular.Simulation.from_state(scene, state)
-    assert b._engine.K == narrow
+    assert b._engine.K == -(-(narrow + 1) // 8) * 8 - 1
     a.run(events=20_000)
     b.run(events=20_000)
     _assert_identical(a, b)
