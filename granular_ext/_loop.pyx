@@ -1344,6 +1344,13 @@ cdef class Engine:
             prefetch(row + off)
         prefetch(row + self.W - 1)
 
+    cdef inline void _prefetch_candidates(self, int i) noexcept:
+        """Start loading the records of i's listed neighbours."""
+        cdef int* row = &self.nl[i * self.W]
+        cdef int k, n = row[0]
+        for k in range(1, n + 1):
+            prefetch(&self.P[row[k] >> NL_SHIFT])
+
     cdef inline void _prefetch_hint_partner(self) noexcept:
         """Mid-event, large scenes: the runner-up's candidate events have
         arrived (they were requested at the event's start); start loading what
@@ -1356,6 +1363,7 @@ cdef class Engine:
             prefetch(&self.E[j])
             if self.use_nl:
                 self._prefetch_row(j)
+                self._prefetch_candidates(h)
             else:
                 prefetch(&self.R[j].cc[0])
 
@@ -1848,8 +1856,10 @@ cdef class Engine:
                 prefetch(&self.perm[i])     # (the user's indices, for the collision rule)
                 prefetch(&self.perm[j])
                 if self.use_nl:
-                    self._prefetch_row(i)
                     self._prefetch_row(j)
+                    # i is re-predicted (after its collision, or at once if
+                    # the event is stale): its row came with the hint
+                    self._prefetch_candidates(i)
                 else:
                     prefetch(&self.R[j].cc[0])
             elif self.use_nl:
@@ -1869,6 +1879,10 @@ cdef class Engine:
                 else:
                     self._predict_full(i)
             else:
+                if self.prefetch_next and self.use_nl:
+                    # both partners are re-predicted: request the second's
+                    # candidates now, so that their loads overlap the first's
+                    self._prefetch_candidates(j)
                 self._collide_pair(i, j, T)
         elif self.E[i].bt <= self.E[i].ct:
             if self.E[i].bre:
