@@ -119,13 +119,14 @@ cdef struct CellWalk:
     int q            # position in this round
     int k2           # lists carried to the next round
 
-# a particle's cell record, 16 bytes (four to a cache line): what a cell
-# crossing and a pair prediction's walk read of the particle besides its
-# particle record and its candidate events (Ev).  The links of the cells'
-# lists are apart (CellLink, 8 bytes): walks follow other particles' links,
-# and 100 000 spheres' links stay in L2 (0.8 MB).  Under gravity each axis's
-# next crossing is kept apart too (AxisCache): a box without gravity has no
-# use for it, and 100 000 spheres' cell records take 1.6 MB, not 6.4.
+# a particle's cell record: what a cell crossing and a pair prediction's
+# walk read of the particle besides its particle record and its candidate
+# events (Ev).  The links of the cells' lists are apart (CellLink, 8 bytes):
+# walks follow other particles' links, and 100 000 spheres' links stay in L2
+# (0.8 MB).  Without gravity a record is 16 bytes, four to a cache line
+# (100 000 spheres' records take 1.6 MB).  Under gravity (axis_cache) each
+# record is followed by each axis's next crossing (AxisCache), 64 bytes in
+# all, one line: the records' stride is 2**rsh bytes (Engine._rec, _axc).
 cdef struct CellRec:
     int cc[3]        # cell coordinates
     int ci           # linear cell index (derived from cc)
@@ -140,8 +141,9 @@ cdef struct CellLink:
     int pv
 
 CELLREC_DTYPE = np.dtype([("cc", "i4", 3), ("ci", "i4")])
-AXIS_DTYPE = np.dtype({"names": ["ct", "cd"], "formats": [("f8", 3), ("i1", 4)],
-                       "offsets": [0, 24], "itemsize": 32})
+CELLREC_AXIS_DTYPE = np.dtype({"names": ["cc", "ci", "ct", "cd"],
+                               "formats": [("i4", 3), "i4", ("f8", 3), ("i1", 4)],
+                               "offsets": [0, 12, 16, 40], "itemsize": 64})
 CELLLINK_DTYPE = np.dtype([("nx", "i4"), ("pv", "i4")])
 
 # one axis's part of a cell walk: up to 3 cell coordinates along the axis, as
@@ -375,9 +377,9 @@ cdef class Engine:
     cdef bint per[3]
     cdef bint any_per     # some axis is periodic (else every image code is CENTRE)
     cdef readonly int layout    # LAYOUT_*: which compiled copy of the walks runs
-    cdef object _head, _R, _AX
-    cdef CellRec* R       # per particle: cell
-    cdef AxisCache* AX    # per particle under gravity (axis_cache): each axis's next crossing
+    cdef object _head, _R
+    cdef CellRec* R       # per particle: cell (and under gravity the axes' crossings), see _rec
+    cdef int rsh          # log2 of the cell records' stride in bytes (4, or 6 under gravity)
     cdef object _LK
     cdef CellLink* LK     # per particle: cell-list links
     cdef int* head
@@ -436,6 +438,7 @@ cdef class Engine:
     # large scenes (records beyond the L2 cache): prefetch the next event's records
     cdef public bint prefetch_next
     cdef int hint         # (large scenes) the runner-up of the event in hand, -1 if none
+    cdef int pf_a, pf_b   # (large scenes) particles whose candidates this event has requested
     cdef readonly double shell
     cdef readonly int K
     cdef object _nl, _C
@@ -485,6 +488,7 @@ cdef class Engine:
         self.reorder_every = 50 * self.N + 10000 if self.N >= PREFETCH_MIN_N else (1 << 62)
         self.next_reorder = self.reorder_every
         self.hint = -1
+        self.pf_a = self.pf_b = -1
         self.nch = <uint32_t*>cnp.PyArray_DATA(self._nch)
         for k in range(3):
             self.g[k] = float(gravity[k])
@@ -504,8 +508,6 @@ cdef class Engine:
         ncells = self.nc[0] * self.nc[1] * self.nc[2]
         self._head = np.full(ncells, -1, dtype=np.int32)
         self.head = <int*>cnp.PyArray_DATA(self._head)
-        self._R = _aligned(self.N, CELLREC_DTYPE)
-        self.R = <CellRec*>cnp.PyArray_DATA(self._R)
         self._LK = _aligned(self.N, CELLLINK_DTYPE)
         self._LK["nx"] = -1
         self._LK["pv"] = -1
@@ -591,10 +593,7 @@ cdef class Engine:
             self._C = np.zeros((0, 4), dtype=np.float32)
             self._nl = np.zeros((0, 0), dtype=np.int32)
         self.axis_cache = self.has_g and not self.use_nl
-        self._AX = _aligned(self.N if self.axis_cache else 1, AXIS_DTYPE)
-        self._AX["ct"] = INFINITY
-        self._AX["cd"] = -1
-        self.AX = <AxisCache*>cnp.PyArray_DATA(self._AX)
+        self._alloc_cell_records()
         self._bmask = self._boundary_masks(float(np.max(radii)) if self.N else 0.0)
         self.bmask = <unsigned char*>cnp.PyArray_DATA(self._bmask)
         for i in range(self.N):
@@ -711,20 +710,20 @@ cdef class Engine:
         return bool(ok)
 
     cdef inline void _occupancy_set(self, int i) noexcept:
-        cdef int* c = &self.R[i].cc[0]
+        cdef int* c = &self._rec(i).cc[0]
         self.BX[(c[2] + 1) * self.bxs + c[1] + 1] |= (<uint64_t>1) << (c[0] + 1)
         self.BY[(c[2] + 1) * self.bys + c[0] + 1] |= (<uint64_t>1) << (c[1] + 1)
 
     cdef inline void _occupancy_clear(self, int i) noexcept:
         """Clear i's cell's bits if the cell is now empty (without a branch)."""
-        cdef int* c = &self.R[i].cc[0]
-        cdef uint64_t empty = self.head[self.R[i].ci] < 0
+        cdef int* c = &self._rec(i).cc[0]
+        cdef uint64_t empty = self.head[self._rec(i).ci] < 0
         self.BX[(c[2] + 1) * self.bxs + c[1] + 1] &= ~(empty << (c[0] + 1))
         self.BY[(c[2] + 1) * self.bys + c[0] + 1] &= ~(empty << (c[1] + 1))
 
     cdef inline uint64_t _mask27(self, int i) noexcept:
         """The occupancy bits of the 27 cells around i's, bit 9 dz + 3 dy + dx."""
-        cdef int* c = &self.R[i].cc[0]
+        cdef int* c = &self._rec(i).cc[0]
         cdef uint64_t* r = self.BX + c[2] * self.bxs + c[1]     # row (z - 1, y - 1)
         cdef int sh = c[0], s = self.bxs
         return (((r[0] >> sh) & 7) | (((r[1] >> sh) & 7) << 3) | (((r[2] >> sh) & 7) << 6)
@@ -736,7 +735,7 @@ cdef class Engine:
         """The occupancy bits of the 9 cells of the layer at coordinate layer
         along axis k, around i's cell along the other two (bit 3 a + b, see
         OFF9); 0 if layer is outside the grid (the padding)."""
-        cdef int* c = &self.R[i].cc[0]
+        cdef int* c = &self._rec(i).cc[0]
         # (by tables, not branches: the crossed axis is random)
         cdef uint64_t* r = self.mrow[k] + (layer + 1) * self.mlay[k] + c[self.moc[k]] * self.moth[k]
         cdef int s = self.mst[k], sh = c[self.msh[k]]
@@ -1000,12 +999,33 @@ cdef class Engine:
                 c = self.nc[k] - 1
             else:
                 c = <int>f
-            self.R[i].cc[k] = c
-        self.R[i].ci = self._cell_index(self.R[i].cc[0], self.R[i].cc[1], self.R[i].cc[2])
+            self._rec(i).cc[k] = c
+        self._rec(i).ci = self._cell_index(self._rec(i).cc[0], self._rec(i).cc[1], self._rec(i).cc[2])
         self._link(i)
 
+    def _alloc_cell_records(self):
+        """The cell records: 16 bytes each, or 64 with the axes' crossings
+        under gravity (axis_cache)."""
+        if self.axis_cache:
+            self._R = _aligned(self.N, CELLREC_AXIS_DTYPE)
+            self._R["ct"] = INFINITY
+            self._R["cd"] = -1
+            self.rsh = 6
+        else:
+            self._R = _aligned(self.N, CELLREC_DTYPE)
+            self.rsh = 4
+        self.R = <CellRec*>cnp.PyArray_DATA(self._R)
+
+    cdef inline CellRec* _rec(self, int i) noexcept:
+        """i's cell record."""
+        return <CellRec*>(<char*>self.R + (<Py_ssize_t>i << self.rsh))
+
+    cdef inline AxisCache* _axc(self, int i) noexcept:
+        """i's axes' crossings, which follow its cell record (axis_cache only)."""
+        return <AxisCache*>(<char*>self.R + (<Py_ssize_t>i << 6) + sizeof(CellRec))
+
     cdef inline void _link(self, int i) noexcept:
-        cdef int c = self.R[i].ci
+        cdef int c = self._rec(i).ci
         cdef int h = self.head[c]
         self.LK[i].nx = h
         self.LK[i].pv = -1
@@ -1021,7 +1041,7 @@ cdef class Engine:
         if pv >= 0:
             self.LK[pv].nx = nx
         else:
-            self.head[self.R[i].ci] = nx
+            self.head[self._rec(i).ci] = nx
         if nx >= 0:
             self.LK[nx].pv = pv
         if self.bitwalk:
@@ -1036,7 +1056,7 @@ cdef class Engine:
         cdef int k, d, best_dir = -1
         if self.axis_cache:
             for k in range(3):
-                self.AX[i].ct[k] = self._axis_crossing(i, k, &self.AX[i].cd[k])
+                self._axis_update(i, k)
             self._crossing_from_axes(i)
             return
         for k in range(3):
@@ -1052,7 +1072,7 @@ cdef class Engine:
         (relative, at least 0), INFINITY if none; dirk = 2k (down) or 2k + 1
         (up), -1 if none."""
         cdef Particle* q = &self.P[i]
-        cdef int c = self.R[i].cc[k]
+        cdef int c = self._rec(i).cc[k]
         cdef double lo = self.clo[k] + c * self.cl[k], x = q.p[k], v = q.v[k], tau
         dirk[0] = -1
         if v > 0.0 and (c < self.nc[k] - 1 or self.per[k]):
@@ -1065,12 +1085,20 @@ cdef class Engine:
             return INFINITY
         return tau if tau > 0.0 else 0.0
 
+    cdef inline void _axis_update(self, int i, int k) noexcept:
+        """i's stored crossing along axis k (AxisCache ct, cd), predicted again."""
+        cdef signed char d
+        cdef double t = self._axis_crossing(i, k, &d)
+        cdef AxisCache* a = self._axc(i)
+        a.ct[k] = t
+        a.cd[k] = d
+
     cdef inline double _axis_crossing(self, int i, int k, signed char* dirk) noexcept:
         """Absolute time of i's next crossing of a face normal to axis k,
         INFINITY if none; dirk = 2k (down) or 2k + 1 (up), -1 if none."""
         cdef Particle* q = &self.P[i]
         cdef double best = INFINITY, tau, a, v, x, lo
-        cdef int c = self.R[i].cc[k], d = -1
+        cdef int c = self._rec(i).cc[k], d = -1
         cdef bint inner_hi = c < self.nc[k] - 1 or self.per[k]
         cdef bint inner_lo = c > 0 or self.per[k]
         dirk[0] = -1
@@ -1106,10 +1134,10 @@ cdef class Engine:
     cdef inline void _crossing_from_axes(self, int i) noexcept:
         """E[i].ct, cd: the earliest of the stored per-axis crossings (the
         first axis on ties)."""
-        cdef double* ct = &self.AX[i].ct[0]
+        cdef double* ct = &self._axc(i).ct[0]
         cdef int k = argmin3(ct[0], ct[1], ct[2])      # (no branch: the axes are random)
         self.E[i].ct = ct[k]
-        self.E[i].cd = self.AX[i].cd[k]
+        self.E[i].cd = self._axc(i).cd[k]
 
     # ------------------------------------------------------------ prediction
     cdef inline void _walk_start(self, CellWalk* cw, AxisList* X, AxisList* Y,
@@ -1246,7 +1274,7 @@ cdef class Engine:
         cdef Boundary b
         cdef unsigned int near = 0xFF       # (more than 8 boundaries: no culling)
         if self.cull_boundaries:
-            near = self.bmask[self.R[i].ci]
+            near = self.bmask[self._rec(i).ci]
         for k in range(self.n_bounds):
             if k < 8 and not ((near >> k) & 1):
                 continue        # out of reach until i crosses into a cell where it is not
@@ -1292,12 +1320,12 @@ cdef class Engine:
             if self.bitwalk:
                 mask = self._mask27(i)
                 if mask:
-                    self._scan_bits(i, mask, self.R[i].ci, self.OFF27, &best, &partner, &best2,
+                    self._scan_bits(i, mask, self._rec(i).ci, self.OFF27, &best, &partner, &best2,
                                     &partner2)
             else:
-                self._scan_cells(i, self._nb(0, self.R[i].cc[0], 0),
-                                 self._nb(1, self.R[i].cc[1], 0),
-                                 self._nb(2, self.R[i].cc[2], 0),
+                self._scan_cells(i, self._nb(0, self._rec(i).cc[0], 0),
+                                 self._nb(1, self._rec(i).cc[1], 0),
+                                 self._nb(2, self._rec(i).cc[2], 0),
                                  &best, &partner, &best2, &partner2)
         self.E[i].pt = best if partner >= 0 else INFINITY
         self.E[i].pj = partner
@@ -1351,6 +1379,21 @@ cdef class Engine:
         for k in range(1, n + 1):
             prefetch(&self.P[row[k] >> NL_SHIFT])
 
+    cdef inline void _prefetch_cell_members(self, int i) noexcept:
+        """Start loading the records of the particles in the cells around i
+        (the walk of its prediction, without image codes)."""
+        cdef Closed closed
+        cdef CellWalk cw
+        cdef int j, code
+        closed.unused = 0
+        self._walk_start(&cw, self._nb(0, self._rec(i).cc[0], 0), self._nb(1, self._rec(i).cc[1], 0),
+                         self._nb(2, self._rec(i).cc[2], 0), closed)
+        while True:
+            j = self._walk_next(&cw, &code, closed)
+            if j < 0:
+                break
+            prefetch(&self.P[j])
+
     cdef inline void _prefetch_hint_partner(self) noexcept:
         """Mid-event, large scenes: the runner-up's candidate events have
         arrived (they were requested at the event's start); start loading what
@@ -1365,7 +1408,7 @@ cdef class Engine:
                 self._prefetch_row(j)
                 self._prefetch_candidates(h)
             else:
-                prefetch(&self.R[j].cc[0])
+                prefetch(&self._rec(j).cc[0])
 
     cdef inline void _add_entry(self, int i, int entry) noexcept:
         cdef int n = self.nl[i * self.W]
@@ -1384,8 +1427,8 @@ cdef class Engine:
         cdef CellWalk cw
         cdef Periodic codes     # (the tables' codes: CENTRE throughout in a closed container)
         codes.unused = 0
-        self._walk_start(&cw, self._nb(0, self.R[i].cc[0], 0), self._nb(1, self.R[i].cc[1], 0),
-                         self._nb(2, self.R[i].cc[2], 0), codes)
+        self._walk_start(&cw, self._nb(0, self._rec(i).cc[0], 0), self._nb(1, self._rec(i).cc[1], 0),
+                         self._nb(2, self._rec(i).cc[2], 0), codes)
         while True:
             j = self._walk_next(&cw, &code, codes)
             if j < 0:
@@ -1454,8 +1497,9 @@ cdef class Engine:
         cdef Periodic codes     # (the entries carry their codes)
         codes.unused = 0
         row += 1                # (the entries follow the count)
-        if self.prefetch_next:
+        if self.prefetch_next and i != self.pf_a and i != self.pf_b:
             # large scenes: start loading every candidate's record first
+            # (unless the event's start has requested them)
             for k in range(n):
                 prefetch(&self.P[row[k] >> NL_SHIFT])
         while start < n:
@@ -1754,10 +1798,10 @@ cdef class Engine:
         cdef uint64_t mask
         cdef unsigned int near_before = 0
         if self.cull_boundaries:
-            near_before = self.bmask[self.R[i].ci]
+            near_before = self.bmask[self._rec(i).ci]
         self._advance(i, T)
         self._unlink(i)
-        old = self.R[i].cc[k]
+        old = self._rec(i).cc[k]
         c = old + (1 if up else -1)
         if c >= self.nc[k]:
             c = 0
@@ -1765,11 +1809,11 @@ cdef class Engine:
         elif c < 0:
             c = self.nc[k] - 1
             self.P[i].p[k] += self.box[k]
-        self.R[i].cc[k] = c
-        self.R[i].ci += (c - old) * self.stride[k]
+        self._rec(i).cc[k] = c
+        self._rec(i).ci += (c - old) * self.stride[k]
         self._link(i)
         self.n_cell += 1
-        if self.cull_boundaries and (self.bmask[self.R[i].ci] & ~near_before):
+        if self.cull_boundaries and (self.bmask[self._rec(i).ci] & ~near_before):
             self._predict_boundaries(i)     # a boundary has come within reach
         # only the layer of cells that has just become adjacent is new: merge
         # its particles into the two earliest candidates
@@ -1780,11 +1824,11 @@ cdef class Engine:
             mask = self._mask9(i, k, layer)
             found = mask != 0
             if found:
-                self._scan_bits(i, mask, self.R[i].ci + (c - old) * self.stride[k], &self.OFF9[k][0],
+                self._scan_bits(i, mask, self._rec(i).ci + (c - old) * self.stride[k], &self.OFF9[k][0],
                                 &best, &partner, &best2, &partner2)
         else:
             for kk in range(3):
-                A[kk] = self._nb(kk, self.R[i].cc[kk], 0)
+                A[kk] = self._nb(kk, self._rec(i).cc[kk], 0)
             A[k] = self._nb(k, c, 2 if up else 1)
             found = A[k].n and self._scan_cells(i, A[0], A[1], A[2], &best, &partner, &best2,
                                                 &partner2)
@@ -1803,7 +1847,7 @@ cdef class Engine:
             self.E[i].pj2 = partner2
         if self.axis_cache:
             # the other axes' crossings are unchanged: same parabola
-            self.AX[i].ct[k] = self._axis_crossing(i, k, &self.AX[i].cd[k])
+            self._axis_update(i, k)
             self._crossing_from_axes(i)
         else:
             self._predict_crossing(i)
@@ -1819,6 +1863,7 @@ cdef class Engine:
         # the runner-up) and this particle's path in the calendar while this
         # event is processed
         if self.prefetch_next:
+            self.pf_a = self.pf_b = -1
             self._prefetch_path(i)
             nxt = self._runner_up()
             self.hint = nxt
@@ -1828,7 +1873,7 @@ cdef class Engine:
                 if self.use_nl:
                     self._prefetch_row(nxt)
                 else:
-                    prefetch(&self.R[nxt].cc[0])
+                    prefetch(&self._rec(nxt).cc[0])
         if T < self.t_now:
             T = self.t_now
         # collapse detection: runs of zero-time events
@@ -1860,8 +1905,9 @@ cdef class Engine:
                     # i is re-predicted (after its collision, or at once if
                     # the event is stale): its row came with the hint
                     self._prefetch_candidates(i)
+                    self.pf_a = i
                 else:
-                    prefetch(&self.R[j].cc[0])
+                    prefetch(&self._rec(j).cc[0])
             elif self.use_nl:
                 prefetch(&self.nl[i * self.W])      # the first line of both lists
                 prefetch(&self.nl[j * self.W])
@@ -1879,10 +1925,14 @@ cdef class Engine:
                 else:
                     self._predict_full(i)
             else:
-                if self.prefetch_next and self.use_nl:
+                if self.prefetch_next:
                     # both partners are re-predicted: request the second's
                     # candidates now, so that their loads overlap the first's
-                    self._prefetch_candidates(j)
+                    if self.use_nl:
+                        self._prefetch_candidates(j)
+                        self.pf_b = j
+                    else:
+                        self._prefetch_cell_members(j)
                 self._collide_pair(i, j, T)
         elif self.E[i].bt <= self.E[i].ct:
             if self.E[i].bre:
@@ -2006,8 +2056,8 @@ cdef class Engine:
         key = np.empty(N, dtype=np.uint64)
         cdef uint64_t[::1] kv = key
         for i in range(N):
-            kv[i] = (_spread3(<uint64_t>self.R[i].cc[0]) | (_spread3(<uint64_t>self.R[i].cc[1]) << 1)
-                     | (_spread3(<uint64_t>self.R[i].cc[2]) << 2))
+            kv[i] = (_spread3(<uint64_t>self._rec(i).cc[0]) | (_spread3(<uint64_t>self._rec(i).cc[1]) << 1)
+                     | (_spread3(<uint64_t>self._rec(i).cc[2]) << 2))
         order = np.argsort(key, kind="stable").astype(np.int32)
         ident = np.arange(N, dtype=np.int32)
         if np.array_equal(order, ident):
@@ -2022,8 +2072,6 @@ cdef class Engine:
         for arr in (self._species, self._mass, self._nch, self._E, self._perm):
             arr[...] = arr[order]
         self._R[...] = self._R[order]       # (the cell-list links are rebuilt below)
-        if self.axis_cache:
-            self._AX[...] = self._AX[order]
         for arr in (self._E["pj"], self._E["pj2"]):
             m = arr >= 0
             arr[m] = old2new[arr[m]]
@@ -2072,9 +2120,9 @@ cdef class Engine:
               "cc": np.array(R["cc"]).reshape(-1)}
         if self.axis_cache:
             ct = np.full((N, 4), INFINITY)
-            ct[:, :3] = self._AX["ct"]
+            ct[:, :3] = R["ct"]
             st["CT"] = ct.reshape(-1)
-            st["CD"] = np.array(self._AX["cd"]).reshape(-1)
+            st["CD"] = np.array(R["cd"]).reshape(-1)
         else:
             st["CT"] = np.full(4, INFINITY)
             st["CD"] = np.full(4, -1, dtype=np.int8)
@@ -2097,9 +2145,9 @@ cdef class Engine:
         self._LK["pv"] = st["cprev"]
         R["cc"] = np.asarray(st["cc"]).reshape(N, 3)
         if self.axis_cache and "CT" in st:
-            self._AX["ct"] = np.asarray(st["CT"]).reshape(N, 4)[:, :3]
+            R["ct"] = np.asarray(st["CT"]).reshape(N, 4)[:, :3]
         if self.axis_cache and "CD" in st:
-            self._AX["cd"] = np.asarray(st["CD"]).reshape(N, 4)
+            R["cd"] = np.asarray(st["CD"]).reshape(N, 4)
 
     def get_state(self):
         """Every array and scalar of the loop: restoring it continues the run
@@ -2170,7 +2218,7 @@ cdef class Engine:
             # earliest one, so the calendar stays as it was)
             for i in range(self.N):
                 for k in range(3):
-                    self.AX[i].ct[k] = self._axis_crossing(i, k, &self.AX[i].cd[k])
+                    self._axis_update(i, k)
         # the calendar is a function of E (states before the winner tree
         # stored a heap, "H" and "hp": it is not needed)
         self._build_calendar()
