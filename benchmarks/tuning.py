@@ -7,7 +7,12 @@ to repeat them on another machine.
 * ``prefetch``: the next-event prefetches on against off, per N, packing
   fraction and mode (the engine switches them on from ``PREFETCH_MIN_N_LISTS``
   spheres with lists and ``PREFETCH_MIN_N_CELLS`` with cells, derived from the
-  core's L2 cache size).
+  core's L2 cache size);
+* ``candidates``: requesting both partners' listed neighbours (or the second
+  partner's cell members) at the start of a pair event, on against off (the
+  engine does it from ``PREFETCH_MIN_N_CANDIDATES`` spheres with lists and
+  ``PREFETCH_MIN_N_CANDIDATES_CELLS`` with cells, derived from the L3 cache
+  size).
 
 Every variant of a case is built and warmed first, then timed in
 ``--rounds`` round-robin segments of about ``--collisions`` collisions each
@@ -17,6 +22,7 @@ variant and their ratios.  Not part of CI (a few minutes).
 
     python benchmarks/tuning.py modes --n 1000 10000 --eta 0.3 0.35 0.4
     python benchmarks/tuning.py prefetch --n 2000 3000 5000 --eta 0.3 0.5
+    python benchmarks/tuning.py candidates --n 10000 30000 100000 --eta 0.3 0.5
 """
 import argparse
 import json
@@ -71,9 +77,26 @@ def prefetch(n, eta, args):
     return out
 
 
+def candidates(n, eta, args):
+    from granular_ext import _loop
+    sims = {}
+    for on in (False, True):
+        sim = Simulation(box_scene(n, eta, seed=args.seed))
+        default = sim._engine.prefetch_candidates
+        sim._engine.prefetch_candidates = on
+        sim.run(collisions_per_particle=args.warm)
+        sims["on" if on else "off"] = sim
+    ns = _race(sims, args.rounds, args.collisions)
+    return {"case": "candidates", "n": n, "packing_fraction": eta,
+            "mode": "lists" if sims["on"].shell > 0 else "cells", "ns_per_collision": ns,
+            "on_over_off": round(ns["on"] / ns["off"], 3), "default": "on" if default else "off",
+            "threshold": _loop.PREFETCH_MIN_N_CANDIDATES if sims["on"].shell > 0
+            else _loop.PREFETCH_MIN_N_CANDIDATES_CELLS}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["modes", "prefetch"])
+    p.add_argument("what", choices=["modes", "prefetch", "candidates"])
     p.add_argument("--n", type=int, nargs="+", default=[1000, 10000])
     p.add_argument("--eta", type=float, nargs="+", default=[0.3, 0.5])
     p.add_argument("--rounds", type=int, default=4)
@@ -84,7 +107,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     for eta in args.eta:
         for n in args.n:
-            rows = modes(n, eta, args) if args.what == "modes" else prefetch(n, eta, args)
+            rows = {"modes": modes, "prefetch": prefetch, "candidates": candidates}[args.what](n, eta, args)
             for row in rows if isinstance(rows, list) else [rows]:
                 print(json.dumps(row), flush=True)
     return 0

@@ -211,20 +211,22 @@ STATUS_RATE = ST_RATE
 RING = RING_SIZE
 
 
-def _l2_cache_bytes():
-    """This machine's per-core L2 cache in bytes (Linux), else None."""
+def _cache_bytes(int level):
+    """This machine's per-core cache of ``level`` (2: L2, 3: L3, shared) in
+    bytes (Linux), else None."""
     import os
-    try:
-        size = os.sysconf("SC_LEVEL2_CACHE_SIZE")
-        if size > 0:
-            return int(size)
-    except (ValueError, OSError, AttributeError):
-        pass
+    if level == 2:
+        try:
+            size = os.sysconf("SC_LEVEL2_CACHE_SIZE")
+            if size > 0:
+                return int(size)
+        except (ValueError, OSError, AttributeError):
+            pass
     import glob
     for d in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*"):
         try:
             with open(d + "/level") as f:
-                if f.read().strip() != "2":
+                if f.read().strip() != str(level):
                     continue
             with open(d + "/size") as f:
                 text = f.read().strip().upper()
@@ -233,6 +235,11 @@ def _l2_cache_bytes():
         except (OSError, ValueError):
             continue
     return None
+
+
+def _l2_cache_bytes():
+    """This machine's per-core L2 cache in bytes (Linux), else None."""
+    return _cache_bytes(2)
 
 
 # a particle's hot records take about 300 bytes; from this many particles on
@@ -250,6 +257,20 @@ PREFETCH_BYTES_LISTS = 200
 PREFETCH_BYTES_CELLS = 100
 PREFETCH_MIN_N_LISTS = max(1024, L2_CACHE_BYTES // PREFETCH_BYTES_LISTS) if L2_CACHE_BYTES else 8192
 PREFETCH_MIN_N_CELLS = max(1024, L2_CACHE_BYTES // PREFETCH_BYTES_CELLS) if L2_CACHE_BYTES else 8192
+
+# requesting both partners' candidates at the start of a pair event (and the
+# runner-up's mid-collision) pays only once the records outgrow what the
+# core gets of the shared L3: measured on and off side by side (2026-12-17,
+# 32 MB L3, a busy machine; benchmarks/tuning.py candidates, cost on / off),
+# with lists 1.06 at 10 000 spheres, 0.92 at 30 000, 0.90 at 100 000; with
+# cells (the second partner's cells walked once more) 1.05, 1.07 and 0.95.
+# So from L3 / 4 / 300 bytes with lists and L3 / 2 / 300 with cells (27 962
+# and 55 924 for 32 MB; 30 000 and 60 000 where the L3 size is unknown)
+L3_CACHE_BYTES = _cache_bytes(3)
+PREFETCH_MIN_N_CANDIDATES = (max(PREFETCH_MIN_N_LISTS, L3_CACHE_BYTES // 4 // BYTES_PER_PARTICLE)
+                             if L3_CACHE_BYTES else 30000)
+PREFETCH_MIN_N_CANDIDATES_CELLS = (max(PREFETCH_MIN_N_CELLS, L3_CACHE_BYTES // 2 // BYTES_PER_PARTICLE)
+                                   if L3_CACHE_BYTES else 60000)
 
 # a neighbour-list (or candidate) entry packs the partner j and the code 0..26
 # of its periodic image: (j << NL_SHIFT) | code, decoded by a shift and a mask
@@ -437,6 +458,7 @@ cdef class Engine:
     cdef readonly bint use_nl
     # large scenes (records beyond the L2 cache): prefetch the next event's records
     cdef public bint prefetch_next
+    cdef public bint prefetch_candidates   # (larger scenes still) both partners' candidates at the pop
     cdef int hint         # (large scenes) the runner-up of the event in hand, -1 if none
     cdef int pf_a, pf_b   # (large scenes) particles whose candidates this event has requested
     cdef readonly double shell
@@ -574,6 +596,8 @@ cdef class Engine:
         self.shell = shell
         self.use_nl = shell > 0.0
         self.prefetch_next = self.N >= (PREFETCH_MIN_N_LISTS if self.use_nl else PREFETCH_MIN_N_CELLS)
+        self.prefetch_candidates = self.N >= (PREFETCH_MIN_N_CANDIDATES if self.use_nl
+                                              else PREFETCH_MIN_N_CANDIDATES_CELLS)
         self.n_nlist = 0
         self.K = 0
         cdef int sc
@@ -1406,7 +1430,8 @@ cdef class Engine:
             prefetch(&self.E[j])
             if self.use_nl:
                 self._prefetch_row(j)
-                self._prefetch_candidates(h)
+                if self.prefetch_candidates:
+                    self._prefetch_candidates(h)
             else:
                 prefetch(&self._rec(j).cc[0])
 
@@ -1902,10 +1927,11 @@ cdef class Engine:
                 prefetch(&self.perm[j])
                 if self.use_nl:
                     self._prefetch_row(j)
-                    # i is re-predicted (after its collision, or at once if
-                    # the event is stale): its row came with the hint
-                    self._prefetch_candidates(i)
-                    self.pf_a = i
+                    if self.prefetch_candidates:
+                        # i is re-predicted (after its collision, or at once
+                        # if the event is stale): its row came with the hint
+                        self._prefetch_candidates(i)
+                        self.pf_a = i
                 else:
                     prefetch(&self._rec(j).cc[0])
             elif self.use_nl:
@@ -1925,7 +1951,7 @@ cdef class Engine:
                 else:
                     self._predict_full(i)
             else:
-                if self.prefetch_next:
+                if self.prefetch_candidates:
                     # both partners are re-predicted: request the second's
                     # candidates now, so that their loads overlap the first's
                     if self.use_nl:

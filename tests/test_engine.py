@@ -260,6 +260,32 @@ def test_prefetch_threshold_follows_the_l2_cache():
     assert not granular.Simulation(elastic_box(n=300))._engine.prefetch_next
 
 
+def test_candidate_prefetch_threshold_follows_the_l3_cache_and_changes_no_physics():
+    """Requesting both partners' candidates at a pair event's start pays
+    only beyond the shared L3 (benchmarks/tuning.py candidates); forced on
+    in small scenes, with the other prefetches, it leaves every event as it
+    was (it only issues loads)."""
+    from granular_ext import _loop
+
+    l3 = _loop._cache_bytes(3)
+    if l3:
+        assert _loop.PREFETCH_MIN_N_CANDIDATES == max(_loop.PREFETCH_MIN_N_LISTS, l3 // 4 // 300)
+        assert _loop.PREFETCH_MIN_N_CANDIDATES_CELLS == max(_loop.PREFETCH_MIN_N_CELLS,
+                                                            l3 // 2 // 300)
+    else:
+        assert (_loop.PREFETCH_MIN_N_CANDIDATES, _loop.PREFETCH_MIN_N_CANDIDATES_CELLS) == \
+            (30000, 60000)
+    for eta, lists in ((0.5, True), (0.3, False)):
+        scene = elastic_box(n=400, eta=eta, seed=3)
+        a, b = granular.Simulation(scene), granular.Simulation(scene)
+        assert b._engine.use_nl == lists and not b._engine.prefetch_candidates
+        b._engine.prefetch_next = b._engine.prefetch_candidates = True
+        a.run(events=30_000)
+        b.run(events=30_000)
+        _assert_identical(a, b)
+        assert b._engine.check_calendar()
+
+
 def test_hot_arrays_are_cache_line_and_huge_page_aligned():
     from granular_ext._loop import _aligned
 
