@@ -1193,6 +1193,12 @@ cdef class Engine:
         cw.q = 0
         cw.k2 = 0
 
+    cdef inline void _walk_around(self, CellWalk* cw, int i, Layout mode) noexcept:
+        """Start a walk over the 27 cells around i's cell."""
+        cdef CellRec* r = self._rec(i)
+        self._walk_start(cw, self._nb(0, r.cc[0], 0), self._nb(1, r.cc[1], 0),
+                         self._nb(2, r.cc[2], 0), mode)
+
     cdef inline int _walk_next(self, CellWalk* cw, int* code, Layout mode) noexcept:
         """The next particle of the walk (its image code in code, CENTRE
         without periodic axes), -1 at the end."""
@@ -1410,8 +1416,7 @@ cdef class Engine:
         cdef CellWalk cw
         cdef int j, code
         closed.unused = 0
-        self._walk_start(&cw, self._nb(0, self._rec(i).cc[0], 0), self._nb(1, self._rec(i).cc[1], 0),
-                         self._nb(2, self._rec(i).cc[2], 0), closed)
+        self._walk_around(&cw, i, closed)
         while True:
             j = self._walk_next(&cw, &code, closed)
             if j < 0:
@@ -1452,8 +1457,7 @@ cdef class Engine:
         cdef CellWalk cw
         cdef Periodic codes     # (the tables' codes: CENTRE throughout in a closed container)
         codes.unused = 0
-        self._walk_start(&cw, self._nb(0, self._rec(i).cc[0], 0), self._nb(1, self._rec(i).cc[1], 0),
-                         self._nb(2, self._rec(i).cc[2], 0), codes)
+        self._walk_around(&cw, i, codes)
         while True:
             j = self._walk_next(&cw, &code, codes)
             if j < 0:

@@ -796,6 +796,23 @@ def test_masses_per_particle_when_not_per_species(neighbour_list):
     assert granular.Simulation.from_state(scene, state)._engine.mass_by_species
 
 
+def test_state_whose_list_counts_exceed_its_rows_is_refused():
+    """A state's list counts must fit its rows: "nl" holds N K entries and no
+    count in "nn" may exceed K (the rows are rebuilt from the two)."""
+    scene = elastic_box(n=300, eta=0.5, seed=2)
+    a = granular.Simulation(scene, neighbour_list=True)
+    a.run(events=2000)
+    state = copy.deepcopy(a.get_state())
+    K = len(state["nl"]) // 300
+    state["nn"][7] = K + 1
+    with pytest.raises(ValueError, match="'nl'.*largest count"):
+        granular.Simulation.from_state(scene, state)
+    state = copy.deepcopy(a.get_state())
+    state["nn"] = state["nn"][:-1]
+    with pytest.raises(ValueError, match="'nn' has shape"):
+        granular.Simulation.from_state(scene, state)
+
+
 def test_state_with_narrower_list_rows_restores():
     """A state's list rows may be narrower than those the restoring engine's
     own first lists needed (its capacity grew on the state's positions): the
