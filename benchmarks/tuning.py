@@ -8,11 +8,10 @@ to repeat them on another machine.
   fraction and mode (the engine switches them on from ``PREFETCH_MIN_N_LISTS``
   spheres with lists and ``PREFETCH_MIN_N_CELLS`` with cells, derived from the
   core's L2 cache size);
-* ``candidates``: requesting both partners' listed neighbours (or the second
-  partner's cell members) at the start of a pair event, on against off (the
-  engine does it from ``PREFETCH_MIN_N_CANDIDATES`` spheres with lists and
-  ``PREFETCH_MIN_N_CANDIDATES_CELLS`` with cells, derived from the L3 cache
-  size).
+* ``candidates``: requesting both partners' listed neighbours at the start
+  of a pair event, on against off, with neighbour lists at every packing
+  (the engine does it from ``PREFETCH_MIN_N_CANDIDATES`` spheres with lists,
+  derived from the L3 cache size).
 
 Every variant of a case is built and warmed first, then timed in
 ``--rounds`` round-robin segments of about ``--collisions`` collisions each
@@ -81,17 +80,16 @@ def candidates(n, eta, args):
     from granular_ext import _loop
     sims = {}
     for on in (False, True):
-        sim = Simulation(box_scene(n, eta, seed=args.seed))
+        sim = Simulation(box_scene(n, eta, seed=args.seed), neighbour_list=True)
         default = sim._engine.prefetch_candidates
         sim._engine.prefetch_candidates = on
         sim.run(collisions_per_particle=args.warm)
         sims["on" if on else "off"] = sim
     ns = _race(sims, args.rounds, args.collisions)
     return {"case": "candidates", "n": n, "packing_fraction": eta,
-            "mode": "lists" if sims["on"].shell > 0 else "cells", "ns_per_collision": ns,
+            "mode": "lists", "ns_per_collision": ns,
             "on_over_off": round(ns["on"] / ns["off"], 3), "default": "on" if default else "off",
-            "threshold": _loop.PREFETCH_MIN_N_CANDIDATES if sims["on"].shell > 0
-            else _loop.PREFETCH_MIN_N_CANDIDATES_CELLS}
+            "threshold": _loop.PREFETCH_MIN_N_CANDIDATES}
 
 
 def main(argv=None):

@@ -262,15 +262,14 @@ PREFETCH_MIN_N_CELLS = max(1024, L2_CACHE_BYTES // PREFETCH_BYTES_CELLS) if L2_C
 # runner-up's mid-collision) pays only once the records outgrow what the
 # core gets of the shared L3: measured on and off side by side (2026-12-17,
 # 32 MB L3, a busy machine; benchmarks/tuning.py candidates, cost on / off),
-# with lists 1.06 at 10 000 spheres, 0.92 at 30 000, 0.90 at 100 000; with
-# cells (the second partner's cells walked once more) 1.05, 1.07 and 0.95.
-# So from L3 / 4 / 300 bytes with lists and L3 / 2 / 300 with cells (27 962
-# and 55 924 for 32 MB; 30 000 and 60 000 where the L3 size is unknown)
+# with lists 1.06 at 10 000 spheres, 0.92 at 30 000, 0.90 at 100 000.  So
+# from L3 / 4 / 300 bytes (27 962 for 32 MB; 30 000 where the L3 size is
+# unknown).  With cells, walking the second partner's cells once more to
+# request its members measured 1.05, 1.07 and 0.95, then 1.03 and 1.01 at
+# 100 000: not kept.
 L3_CACHE_BYTES = _cache_bytes(3)
 PREFETCH_MIN_N_CANDIDATES = (max(PREFETCH_MIN_N_LISTS, L3_CACHE_BYTES // 4 // BYTES_PER_PARTICLE)
                              if L3_CACHE_BYTES else 30000)
-PREFETCH_MIN_N_CANDIDATES_CELLS = (max(PREFETCH_MIN_N_CELLS, L3_CACHE_BYTES // 2 // BYTES_PER_PARTICLE)
-                                   if L3_CACHE_BYTES else 60000)
 
 # a neighbour-list (or candidate) entry packs the partner j and the code 0..26
 # of its periodic image: (j << NL_SHIFT) | code, decoded by a shift and a mask
@@ -458,7 +457,7 @@ cdef class Engine:
     cdef readonly bint use_nl
     # large scenes (records beyond the L2 cache): prefetch the next event's records
     cdef public bint prefetch_next
-    cdef public bint prefetch_candidates   # (larger scenes still) both partners' candidates at the pop
+    cdef bint pf_cands    # (larger list scenes still) both partners' candidates at the pop
     cdef int hint         # (large scenes) the runner-up of the event in hand, -1 if none
     cdef int pf_a, pf_b   # (large scenes) particles whose candidates this event has requested
     cdef readonly double shell
@@ -596,8 +595,7 @@ cdef class Engine:
         self.shell = shell
         self.use_nl = shell > 0.0
         self.prefetch_next = self.N >= (PREFETCH_MIN_N_LISTS if self.use_nl else PREFETCH_MIN_N_CELLS)
-        self.prefetch_candidates = self.N >= (PREFETCH_MIN_N_CANDIDATES if self.use_nl
-                                              else PREFETCH_MIN_N_CANDIDATES_CELLS)
+        self.pf_cands = self.use_nl and self.N >= PREFETCH_MIN_N_CANDIDATES
         self.n_nlist = 0
         self.K = 0
         cdef int sc
@@ -814,6 +812,20 @@ cdef class Engine:
             self._build_occupancy_tables(self.use_nl)
             self._build_occupancy()
         self.bitwalk = on
+
+    @property
+    def prefetch_candidates(self):
+        """Whether a pair event requests both partners' listed neighbours as
+        soon as it is popped (neighbour lists only; on from
+        PREFETCH_MIN_N_CANDIDATES spheres)."""
+        return bool(self.pf_cands)
+
+    @prefetch_candidates.setter
+    def prefetch_candidates(self, bint on):
+        if on and not self.use_nl:
+            raise ValueError("prefetch_candidates = True: only with neighbour lists "
+                             "(this engine uses cells)")
+        self.pf_cands = on
 
     def _bitwalk_possible(self, bint lists):
         """A closed container of at most 62 cells along x and y, without
@@ -1409,20 +1421,6 @@ cdef class Engine:
         for k in range(1, n + 1):
             prefetch(&self.P[row[k] >> NL_SHIFT])
 
-    cdef inline void _prefetch_cell_members(self, int i) noexcept:
-        """Start loading the records of the particles in the cells around i
-        (the walk of its prediction, without image codes)."""
-        cdef Closed closed
-        cdef CellWalk cw
-        cdef int j, code
-        closed.unused = 0
-        self._walk_around(&cw, i, closed)
-        while True:
-            j = self._walk_next(&cw, &code, closed)
-            if j < 0:
-                break
-            prefetch(&self.P[j])
-
     cdef inline void _prefetch_hint_partner(self) noexcept:
         """Mid-event, large scenes: the runner-up's candidate events have
         arrived (they were requested at the event's start); start loading what
@@ -1435,7 +1433,7 @@ cdef class Engine:
             prefetch(&self.E[j])
             if self.use_nl:
                 self._prefetch_row(j)
-                if self.prefetch_candidates:
+                if self.pf_cands:
                     self._prefetch_candidates(h)
             else:
                 prefetch(&self._rec(j).cc[0])
@@ -1931,7 +1929,7 @@ cdef class Engine:
                 prefetch(&self.perm[j])
                 if self.use_nl:
                     self._prefetch_row(j)
-                    if self.prefetch_candidates:
+                    if self.pf_cands:
                         # i is re-predicted (after its collision, or at once
                         # if the event is stale): its row came with the hint
                         self._prefetch_candidates(i)
@@ -1955,14 +1953,11 @@ cdef class Engine:
                 else:
                     self._predict_full(i)
             else:
-                if self.prefetch_candidates:
+                if self.pf_cands:
                     # both partners are re-predicted: request the second's
                     # candidates now, so that their loads overlap the first's
-                    if self.use_nl:
-                        self._prefetch_candidates(j)
-                        self.pf_b = j
-                    else:
-                        self._prefetch_cell_members(j)
+                    self._prefetch_candidates(j)
+                    self.pf_b = j
                 self._collide_pair(i, j, T)
         elif self.E[i].bt <= self.E[i].ct:
             if self.E[i].bre:

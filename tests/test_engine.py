@@ -270,16 +270,17 @@ def test_candidate_prefetch_threshold_follows_the_l3_cache_and_changes_no_physic
     l3 = _loop._cache_bytes(3)
     if l3:
         assert _loop.PREFETCH_MIN_N_CANDIDATES == max(_loop.PREFETCH_MIN_N_LISTS, l3 // 4 // 300)
-        assert _loop.PREFETCH_MIN_N_CANDIDATES_CELLS == max(_loop.PREFETCH_MIN_N_CELLS,
-                                                            l3 // 2 // 300)
     else:
-        assert (_loop.PREFETCH_MIN_N_CANDIDATES, _loop.PREFETCH_MIN_N_CANDIDATES_CELLS) == \
-            (30000, 60000)
+        assert _loop.PREFETCH_MIN_N_CANDIDATES == 30000
     for eta, lists in ((0.5, True), (0.3, False)):
         scene = elastic_box(n=400, eta=eta, seed=3)
         a, b = granular.Simulation(scene), granular.Simulation(scene)
         assert b._engine.use_nl == lists and not b._engine.prefetch_candidates
-        b._engine.prefetch_next = b._engine.prefetch_candidates = True
+        if not lists:
+            with pytest.raises(ValueError, match="only with neighbour lists"):
+                b._engine.prefetch_candidates = True
+        b._engine.prefetch_next = True
+        b._engine.prefetch_candidates = lists
         a.run(events=30_000)
         b.run(events=30_000)
         _assert_identical(a, b)
