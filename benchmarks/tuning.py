@@ -57,39 +57,40 @@ def modes(n, eta, args):
             "auto": "lists" if auto else "cells"}
 
 
+def _on_off(n, eta, args, lists, switch):
+    """Race the box with the engine's boolean property ``switch`` on and off:
+    (median ns per collision of each, the engine's default)."""
+    sims = {}
+    for on in (False, True):
+        sim = Simulation(box_scene(n, eta, seed=args.seed), neighbour_list=lists)
+        default = getattr(sim._engine, switch)
+        setattr(sim._engine, switch, on)
+        sim.run(collisions_per_particle=args.warm)
+        sims["on" if on else "off"] = sim
+    return _race(sims, args.rounds, args.collisions), default
+
+
+def _on_off_row(case, n, eta, lists, ns, default, threshold):
+    return {"case": case, "n": n, "packing_fraction": eta,
+            "mode": "lists" if lists else "cells", "ns_per_collision": ns,
+            "on_over_off": round(ns["on"] / ns["off"], 3), "default": "on" if default else "off",
+            "threshold": threshold}
+
+
 def prefetch(n, eta, args):
     from granular_ext import _loop
     out = []
     for lists in (False, True):
-        sims = {}
-        for on in (False, True):
-            sim = Simulation(box_scene(n, eta, seed=args.seed), neighbour_list=lists)
-            default = sim._engine.prefetch_next
-            sim._engine.prefetch_next = on
-            sim.run(collisions_per_particle=args.warm)
-            sims["on" if on else "off"] = sim
-        ns = _race(sims, args.rounds, args.collisions)
-        out.append({"case": "prefetch", "n": n, "packing_fraction": eta,
-                    "mode": "lists" if lists else "cells", "ns_per_collision": ns,
-                    "on_over_off": round(ns["on"] / ns["off"], 3), "default": "on" if default else "off",
-                    "threshold": _loop.PREFETCH_MIN_N_LISTS if lists else _loop.PREFETCH_MIN_N_CELLS})
+        ns, default = _on_off(n, eta, args, lists, "prefetch_next")
+        out.append(_on_off_row("prefetch", n, eta, lists, ns, default,
+                               _loop.PREFETCH_MIN_N_LISTS if lists else _loop.PREFETCH_MIN_N_CELLS))
     return out
 
 
 def candidates(n, eta, args):
     from granular_ext import _loop
-    sims = {}
-    for on in (False, True):
-        sim = Simulation(box_scene(n, eta, seed=args.seed), neighbour_list=True)
-        default = sim._engine.prefetch_candidates
-        sim._engine.prefetch_candidates = on
-        sim.run(collisions_per_particle=args.warm)
-        sims["on" if on else "off"] = sim
-    ns = _race(sims, args.rounds, args.collisions)
-    return {"case": "candidates", "n": n, "packing_fraction": eta,
-            "mode": "lists", "ns_per_collision": ns,
-            "on_over_off": round(ns["on"] / ns["off"], 3), "default": "on" if default else "off",
-            "threshold": _loop.PREFETCH_MIN_N_CANDIDATES}
+    ns, default = _on_off(n, eta, args, True, "prefetch_candidates")
+    return _on_off_row("candidates", n, eta, True, ns, default, _loop.PREFETCH_MIN_N_CANDIDATES)
 
 
 def main(argv=None):
