@@ -237,16 +237,11 @@ def _cache_bytes(int level):
     return None
 
 
-def _l2_cache_bytes():
-    """This machine's per-core L2 cache in bytes (Linux), else None."""
-    return _cache_bytes(2)
-
-
 # a particle's hot records take about 300 bytes; from this many particles on
 # they no longer fit in a core's L2 cache and the loop renumbers them in cell
 # order (8192 where the cache size is unknown)
 BYTES_PER_PARTICLE = 300
-L2_CACHE_BYTES = _l2_cache_bytes()
+L2_CACHE_BYTES = _cache_bytes(2)
 PREFETCH_MIN_N = max(1024, L2_CACHE_BYTES // BYTES_PER_PARTICLE) if L2_CACHE_BYTES else 8192
 # the prefetching of the next event's records pays from somewhat larger
 # scenes, later for cell walks than for neighbour lists: measured with it on

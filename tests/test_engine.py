@@ -242,7 +242,7 @@ def test_large_scene_prefetch_path_changes_nothing(neighbour_list):
 def test_prefetch_threshold_follows_the_l2_cache():
     from granular_ext import _loop
 
-    l2 = _loop._l2_cache_bytes()
+    l2 = _loop._cache_bytes(2)
     assert l2 is None or l2 > 0
     if l2:
         assert _loop.PREFETCH_MIN_N == max(1024, l2 // _loop.BYTES_PER_PARTICLE)
