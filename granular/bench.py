@@ -13,7 +13,9 @@ and the event mix.  Scenes:
   one species) against the same scene with them (issue "model no more");
 * ``scaling``: the CPU time per collision of the box at each N, relative to
   the smallest N, beside the growth of log N (an O(log N) calendar would
-  grow no faster; memory traffic makes real machines grow faster).
+  grow no faster; memory traffic makes real machines grow faster).  Every N
+  is timed in segments of the same number of collisions
+  (``--segment-collisions``).
 
 Speeds are measured in one process, one core, back to back: compare them as
 ratios within a run, not across machines.  ``seconds`` is wall time;
@@ -150,7 +152,14 @@ def _scaling(args) -> list[dict]:
     then timed in ``--repeats`` round-robin rounds, one segment per size per
     round, and each size reports its cheapest segment (timeit's rule: noise on
     a shared machine only slows a segment down; the rounds spread every size
-    over the same stretch of time) beside the mean."""
+    over the same stretch of time) beside the mean.  Every segment holds the
+    same number of collisions (``--segment-collisions``) whatever N, so that
+    every size's cheapest segment is as long and as likely to fall in a
+    quiet moment: with segments ten times as long at N = 100 000 as at 1 000
+    (before 2026-12-17), the growth read 3-10 % higher in the same run.  The
+    periodic renumbering of large scenes (every 50 N events) falls in few
+    segments and is mostly outside the cheapest: it adds 1-2 % to the cost
+    per collision at N = 100 000 (docs/theory.rst)."""
     from .simulation import Simulation
 
     ns = sorted(args.n)
@@ -164,7 +173,7 @@ def _scaling(args) -> list[dict]:
         for _ in range(max(1, args.repeats)):
             for n in ns:
                 sim, st = sims[n], stats[n]
-                per = args.box_collisions if n <= 10_000 else max(2.0, args.box_collisions / 10)
+                per = 2.0 * args.segment_collisions / n     # (2 pair + wall + base) / N
                 c0, e0 = sim.counters["collisions"], sim.counters["events"]
                 t0 = time.thread_time()
                 st["wall"] += sim.run(collisions_per_particle=per).wall_seconds
@@ -211,14 +220,20 @@ def main(argv=None) -> int:
     p.add_argument("--box-warm", type=float, default=20.0)
     p.add_argument("--box-collisions", type=float, default=100.0)
     p.add_argument("--min-seconds", type=float, default=2.0)
-    p.add_argument("--repeats", type=int, default=5, help="timed segments per N (scaling)")
+    p.add_argument("--repeats", type=int, default=10, help="timed segments per N (scaling)")
+    p.add_argument("--segment-collisions", type=int, default=50_000,
+                   help="collisions per timed segment, at every N (scaling)")
     p.add_argument("--quick", action="store_true", help="small sizes and short runs (smoke test)")
     args = p.parse_args(argv)
     bad = [w for w in args.which if w not in BENCHMARKS]
     if bad:
         p.error(f"which = {bad[0]!r} is not a benchmark: choose from {', '.join(BENCHMARKS)}")
+    if args.segment_collisions < 1:
+        p.error(f"--segment-collisions = {args.segment_collisions} is not allowed: at least 1 "
+                "collision per timed segment")
     if args.quick:
         args.n = [1000]
+        args.segment_collisions = min(args.segment_collisions, 5_000)
         args.paper_warm, args.paper_collisions = 20.0, 50.0
         args.box_warm, args.box_collisions, args.min_seconds = 5.0, 10.0, 0.0
     which = set(args.which) or {"paper", "box"}

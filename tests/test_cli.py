@@ -167,12 +167,25 @@ def test_bench_scaling_prints_growth(capsys):
     from granular import bench
 
     assert bench.main(["scaling", "--n", "64", "216", "--eta", "0.3", "--box-warm", "1",
-                       "--box-collisions", "2", "--min-seconds", "0", "--repeats", "2"]) == 0
+                       "--segment-collisions", "300", "--repeats", "2"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.strip()]
     assert [r["n"] for r in rows] == [64, 216]
+    # every size's segments hold the same number of collisions (to the event)
+    assert all(abs(r["collisions"] - 2 * 300) <= 2 for r in rows)
     assert rows[0]["growth"] == 1.0 and rows[0]["log_n_growth"] == 1.0
     assert rows[1]["log_n_growth"] == round(math.log(216) / math.log(64), 3)
     assert all(r["ns_per_collision"] > 0 and r["collisions"] > 0 for r in rows)
+
+
+def test_bench_refuses_empty_segments(capsys):
+    """A scaling segment of no collisions is refused with the option, the value
+    and what is allowed."""
+    from granular import bench
+
+    with pytest.raises(SystemExit):
+        bench.main(["scaling", "--segment-collisions", "0"])
+    err = capsys.readouterr().err
+    assert "--segment-collisions = 0" in err and "at least 1" in err
 
 
 def test_bench_without_arguments_runs_paper_and_box(capsys):
