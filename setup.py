@@ -16,7 +16,8 @@ extra_compile_args = [] if sys.platform == "win32" else [
     "-Wno-unreachable-code",
 ]
 
-MODULES = ["_boundaries", "_rules", "_loop"]
+# (GRANULAR_BUILD_MODULES: build only these, e.g. benchmarks/ab_builds.py's variant loop)
+MODULES = os.environ.get("GRANULAR_BUILD_MODULES", "_boundaries _rules _loop").split()
 
 extensions = [
     Extension(

@@ -260,3 +260,22 @@ def test_stability_script_quick(tmp_path):
         assert (tmp_path / f).stat().st_size > 0, f
     md = (tmp_path / "stability.md").read_text()
     assert "collapse" in md and "| 0 |" in md
+
+
+def test_ab_builds_prepares_the_variant_under_its_own_module_name(tmp_path, capsys):
+    """benchmarks/ab_builds.py: the build folder holds the package's
+    declarations and the variant as granular_ext/_loop_b.pyx (the build itself
+    is not run here); a missing variant or no scene is refused."""
+    mod = _load("ab_builds")
+    variant = tmp_path / "variant.pyx"
+    variant.write_text((ROOT / "granular_ext" / "_loop.pyx").read_text() + "\n# variant\n")
+    pkg = Path(mod.prepare(str(variant), str(tmp_path / "build")))
+    assert (pkg / "_loop_b.pyx").read_text().endswith("# variant\n")
+    pxd = {p.name for p in (ROOT / "granular_ext").glob("*.pxd")}
+    assert pxd and pxd <= {p.name for p in pkg.iterdir()}
+    assert (pkg / "__init__.py").exists() and not (pkg / "_loop.pyx").exists()
+    with pytest.raises(SystemExit, match="is not a file"):
+        mod.prepare(str(tmp_path / "missing.pyx"), str(tmp_path / "b2"))
+    with pytest.raises(SystemExit):
+        mod.main([str(variant)])
+    assert "no scene" in capsys.readouterr().err
