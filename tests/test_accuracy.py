@@ -279,3 +279,18 @@ def test_ab_builds_prepares_the_variant_under_its_own_module_name(tmp_path, caps
     with pytest.raises(SystemExit):
         mod.main([str(variant)])
     assert "no scene" in capsys.readouterr().err
+
+
+def test_cache_probe_chases_each_size_and_refuses_bad_ones(tmp_path):
+    """benchmarks/cache_probe.py: the chase compiles, runs and gives one
+    positive time per size, in order (times are not compared: a benchmark,
+    not a timed test); a size or load count that is not a positive whole
+    number is refused by name before anything is compiled."""
+    mod = _load("cache_probe")
+    rows = mod.probe([64, 65536], 2_000_000, folder=str(tmp_path))
+    assert [r["size_kb"] for r in rows] == [64, 65536]
+    assert all(r["ns_per_load"] > 0 for r in rows)
+    with pytest.raises(ValueError, match="sizes_kb: 0 "):
+        mod.probe([0], 10)
+    with pytest.raises(ValueError, match="loads = -1"):
+        mod.probe([64], -1)
