@@ -5,9 +5,9 @@ where Linux grants them) for working sets from 256 kB to 256 MB.
 The event loop's cost at N = 100 000 (16-20 MB of records) depends on how
 much of the shared L3 cache the machine's other tenants leave it: on this
 project's machines (512 kB of L2 per core, 32 MB of L3 shared with other
-tenants) a chase through 4 MB has taken 95-110 ns, a DRAM round trip, while
-one through 1 MB took 17-18 ns (benchmarks/RESULTS.md): the L3 left to us
-then held less than 4 MB.  Run it beside ``granular bench scaling`` to know
+tenants) a chase through 16 MB took 140-185 ns, a round trip to memory,
+through a busy afternoon, one through 4 MB 19-155 ns and one through 1 MB
+15-29 ns (benchmarks/RESULTS.md): the L3 left to us then held 2-4 MB.  Run it beside ``granular bench scaling`` to know
 which kind of moment a figure comes from.
 
 The chase is a small C program compiled with the C compiler Python was

@@ -932,8 +932,9 @@ cdef class Engine:
 
     cdef inline void _schedule(self, int i) noexcept:
         """Key i's leaf by its earliest candidate event and replay the
-        matches on its path to the root (O(log N), branch-free; stops where a
-        node's winner is unchanged)."""
+        matches on its path to the root (O(log N), branch-free, every level:
+        an early exit where a node's winner is unchanged saved no
+        instructions, docs/theory.rst)."""
         cdef HEnt* H = self.H
         cdef HEnt* g
         cdef double key = self.E[i].pt
