@@ -7,8 +7,9 @@ much of the shared L3 cache the machine's other tenants leave it: on this
 project's machines (512 kB of L2 per core, 32 MB of L3 shared with other
 tenants) a chase through 16 MB took 140-185 ns, a round trip to memory,
 through a busy afternoon, one through 4 MB 19-155 ns and one through 1 MB
-15-29 ns (benchmarks/RESULTS.md): the L3 left to us then held 2-4 MB.  Run it beside ``granular bench scaling`` to know
-which kind of moment a figure comes from.
+15-29 ns (benchmarks/RESULTS.md): the L3 left to us then held 2-4 MB.
+Run it beside ``granular bench scaling`` to know which kind of moment a
+figure comes from.
 
 The chase is a small C program compiled with the C compiler Python was
 built with, in a temporary folder.  Prints one JSON line per size.
@@ -95,10 +96,12 @@ def probe(sizes_kb, loads: int, folder: str | None = None) -> list[dict]:
             raise ValueError(f"sizes_kb: {s!r} is not a positive whole number of kB")
     if not (isinstance(loads, int) and loads >= 1):
         raise ValueError(f"loads = {loads!r}: a positive whole number is required")
-    with tempfile.TemporaryDirectory() as tmp:
-        exe = compile_probe(folder or tmp)
-        out = subprocess.run([exe, str(loads)] + [str(s) for s in sizes_kb],
-                             capture_output=True, text=True, check=True).stdout
+    if folder is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            return probe(sizes_kb, loads, tmp)
+    exe = compile_probe(folder)
+    out = subprocess.run([exe, str(loads)] + [str(s) for s in sizes_kb],
+                         capture_output=True, text=True, check=True).stdout
     rows = []
     for line in out.strip().splitlines():
         size, ns, _ = line.split()
