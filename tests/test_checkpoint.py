@@ -9,12 +9,10 @@ import textwrap
 import numpy as np
 import pytest
 
-pytest.importorskip("granular_ext._loop")
-
-from granular import Simulation  # noqa: E402
-from granular.checkpoint import Checkpointer, Interrupted, load_checkpoint, save_checkpoint  # noqa: E402
-from granular.errors import CorruptFileError  # noqa: E402
-from granular.scene import paper_scene  # noqa: E402
+from granular import Simulation
+from granular.checkpoint import Checkpointer, Interrupted, load_checkpoint, save_checkpoint
+from granular.errors import CorruptFileError
+from granular.scene import paper_scene
 
 
 def _same(a, b):

@@ -27,10 +27,7 @@ def test_help_lists_subcommands(capsys):
     for name in ("run", "info", "plot", "scene", "bench"):
         assert name in out
     for name, module in cli.SUBCOMMANDS.items():
-        try:
-            __import__(module)
-        except ImportError:
-            continue
+        __import__(module)      # every subcommand's module imports
         assert name in out
 
 
@@ -76,7 +73,6 @@ def test_errors_are_one_line_exit_2(tmp_path, capsys):
 
 
 def test_scene_paper(tmp_path, capsys):
-    pytest.importorskip("granular.scene")
     from granular.scene import Scene
 
     out = tmp_path / "scene.toml"
@@ -124,16 +120,7 @@ def test_plugin_registry(monkeypatch, capsys):
     assert "fake ran with x=7" in capsys.readouterr().out
 
 
-def _engine():
-    pytest.importorskip("granular_ext._loop")
-    try:
-        import granular.simulation  # noqa: F401
-    except ImportError as e:  # pragma: no cover
-        pytest.skip(f"granular.simulation not importable: {e}")
-
-
 def test_real_short_run(tmp_path, capsys):
-    _engine()
     scene = tmp_path / "s.toml"
     out = tmp_path / "run.h5"
     assert cli.main(["scene", "paper", "--n1", "40", "--n2", "20", "--radius", "0.02", "-o", str(scene)]) == 0

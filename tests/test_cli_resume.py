@@ -6,10 +6,6 @@ import subprocess
 import sys
 import time
 
-import pytest
-
-pytest.importorskip("granular_ext._loop")
-
 
 def test_sigterm_then_resume(tmp_path):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))

@@ -64,7 +64,6 @@ def test_doctests_pass(tmp_path):
 @pytest.mark.slow
 @pytest.mark.build
 def test_cython_tutorial_compiles_and_matches(tmp_path):
-    pytest.importorskip("Cython")
     proc = _sphinx("doctest", tmp_path, GRANULAR_DOCS_CYTHON="1")
     _check(proc, tmp_path, "doctest")
     report = (tmp_path / "doctest" / "output.txt").read_text(encoding="utf-8")

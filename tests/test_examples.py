@@ -7,8 +7,6 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("granular_ext._loop")
-
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -270,7 +270,6 @@ def test_python_rule_out_of_range_is_reported():
 
 @pytest.fixture(scope="module")
 def my_rule(tmp_path_factory):
-    pytest.importorskip("Cython")
     example = _load(os.path.join(EXAMPLES, "cython_rule", "build_and_run.py"), "example_cython_rule")
     t0 = time.perf_counter()
     mod = example.build(str(tmp_path_factory.mktemp("cython_rule")))

@@ -186,7 +186,6 @@ def test_damaged_content_is_corrupt(tmp_path, results):
 
 
 def test_real_scene_round_trip(tmp_path):
-    pytest.importorskip("granular.scene")
     from granular.scene import paper_scene
     from granular.sampling import scene_to_toml_text
 
@@ -198,20 +197,13 @@ def test_real_scene_round_trip(tmp_path):
 
 
 def test_real_engine_checkpoint_round_trip(tmp_path):
-    pytest.importorskip("granular_ext._loop")
-    try:
-        from granular.simulation import Simulation
-        from granular.scene import paper_scene
-    except ImportError as e:  # pragma: no cover
-        pytest.skip(str(e))
+    from granular.simulation import Simulation
+    from granular.scene import paper_scene
     from granular.sampling import Protocol, sample_run
 
     sim = Simulation(paper_scene(n1=20, n2=10, radius=0.015))
     res = sample_run(sim, Protocol(equilibrate=5, sample_every=5, sample=20))
-    try:
-        state = sim.get_state()
-    except Exception as e:  # noqa: BLE001 - engine-side checkpoint not working yet
-        pytest.skip(f"Simulation.get_state() fails: {e}")
+    state = sim.get_state()
     rf = read_run(write_run(tmp_path / "r.h5", res, checkpoint=state))
     back = rf.checkpoint
     for k, v in state.items():
@@ -223,7 +215,6 @@ def test_real_engine_checkpoint_round_trip(tmp_path):
 def test_run_file_reruns_to_the_same_result(tmp_path):
     """A run file holds enough to rebuild and rerun its run: the rerun gives
     bit-identical observables (issue "Measurements", storage)."""
-    pytest.importorskip("granular_ext._loop")
     from granular.sampling import Protocol, sample_run
     from granular.scene import paper_scene
     from granular.simulation import Simulation

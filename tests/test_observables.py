@@ -254,8 +254,15 @@ def test_eq7_zero_for_elastic_equal_species():
 @given(Ta=st.floats(1e-9, 1e-3), Tb=st.floats(1e-9, 1e-3), ma=st.floats(1e-6, 1e-2),
        mb=st.floats(1e-6, 1e-2), c=st.floats(0.0, 1.0))
 def test_eq7_sum_equals_eq8(Ta, Tb, ma, mb, c):
+    # (Eq. 7 is a difference of two terms, which cancel at c = 1 and equal
+    # temperatures: its rounding is relative to the terms, not to the result)
+    def parts(Ta, Tb, ma, mb):
+        mu = ma * mb / (ma + mb)
+        return mu * (1 + c) * ((1 + c) * (Tb * ma + Ta * mb) / (ma * (ma + mb)) + 2 * Ta / ma)
+
     s = eq7_energy_change(Ta, Tb, ma, mb, c) + eq7_energy_change(Tb, Ta, mb, ma, c)
-    assert s == pytest.approx(eq8_total_energy_change(Ta, Tb, ma, mb, c), rel=1e-9, abs=1e-18)
+    tol = 1e-12 * (parts(Ta, Tb, ma, mb) + parts(Tb, Ta, mb, ma))
+    assert abs(s - eq8_total_energy_change(Ta, Tb, ma, mb, c)) <= tol
     assert eq8_total_energy_change(Ta, Tb, ma, mb, c) <= 0
 
 
@@ -400,12 +407,7 @@ def test_synthetic_results_helper():
 # ----------------------------------------------------------------- with the real engine
 
 def _engine():
-    pytest.importorskip("granular_ext._loop")
-    try:
-        import granular.simulation  # noqa: F401
-        from granular import scene
-    except ImportError as e:  # pragma: no cover - engine not built yet
-        pytest.skip(f"granular.simulation not importable: {e}")
+    from granular import scene
     return scene
 
 

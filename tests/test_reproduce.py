@@ -8,8 +8,7 @@ import pytest
 
 from granular.sampling import synthetic_results
 
-reproduce = pytest.importorskip("granular.reproduce")
-report = pytest.importorskip("granular.report")
+from granular import report, reproduce
 
 
 def test_the_twelve_state_points():

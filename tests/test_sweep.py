@@ -8,7 +8,7 @@ from granular.errors import ValidationError
 from granular.sampling import Protocol
 from granular.scene import paper_scene
 
-sweep = pytest.importorskip("granular.sweep")
+from granular import sweep
 
 TINY = Protocol(equilibrate=5, sample_every=5, sample=15)
 
