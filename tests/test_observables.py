@@ -406,13 +406,8 @@ def test_synthetic_results_helper():
 
 # ----------------------------------------------------------------- with the real engine
 
-def _engine():
-    from granular import scene
-    return scene
-
-
 def test_barometric_elastic_gas_on_real_engine():
-    sc = _engine()
+    from granular import scene as sc
     from granular.simulation import Simulation
 
     scene = sc.Scene(species=(sc.Species("gas", 1e-3, 300, density=2500.0),),
