@@ -159,7 +159,11 @@ def _scaling(args) -> list[dict]:
     (before 2026-12-17), the growth read 3-10 % higher in the same run.  The
     periodic renumbering of large scenes (every 50 N events) falls in few
     segments and is mostly outside the cheapest: it adds 1-2 % to the cost
-    per collision at N = 100 000 (docs/theory.rst)."""
+    per collision at N = 100 000 (docs/theory.rst).  The cheapest segment
+    also depends on how long the rounds take: more sizes or more
+    ``--repeats`` spread a size's segments over more time and read a large
+    N lower on a noisy machine (benchmarks/RESULTS.md, 2026-12-17 23:49), so
+    compare runs of the same shape."""
     from .simulation import Simulation
 
     ns = sorted(args.n)
