@@ -6,6 +6,7 @@ remedies (TC model, ElasticBelow, stabilisers) must keep the same cases
 running; the sinusoidal root finder must not miss grazing impacts.
 """
 
+import json
 import math
 import os
 import subprocess
@@ -294,3 +295,34 @@ def test_cache_probe_chases_each_size_and_refuses_bad_ones(tmp_path):
         mod.probe([0], 10)
     with pytest.raises(ValueError, match="loads = -1"):
         mod.probe([64], -1)
+
+
+def test_scaling_watch_summarises_runs_and_refuses_bad_options(capsys):
+    """benchmarks/scaling_watch.py: the summary counts the runs at or below
+    log N per packing and size and gives medians and ranges (numbers made up
+    here); one real run of tiny sizes prints a run line and the summary; bad
+    options are refused by name before any run."""
+    mod = _load("scaling_watch")
+    runs = [{"probe_ns": {16384: p}, "rows": [
+        {"packing_fraction": 0.3, "n": 1000, "ns_per_collision": 900.0, "growth": 1.0, "log_n_growth": 1.0},
+        {"packing_fraction": 0.3, "n": 100000, "ns_per_collision": c, "growth": g, "log_n_growth": 1.667}]}
+        for p, c, g in ((100.0, 1500.0, 1.6), (150.0, 1600.0, 1.7), (50.0, 1400.0, 1.55))]
+    s = mod.summarise(runs)
+    big = next(r for r in s if r.get("n") == 100000)
+    assert big["runs"] == 3 and big["at_or_below_log_n"] == 2
+    assert big["growth_median"] == 1.6 and (big["growth_min"], big["growth_max"]) == (1.55, 1.7)
+    assert big["ns_median"] == 1500.0
+    pr = next(r for r in s if "probe_kb" in r)
+    assert (pr["probe_kb"], pr["ns_median"], pr["ns_min"], pr["ns_max"]) == (16384, 100.0, 50.0, 150.0)
+
+    assert mod.main(["--runs", "1", "--probe-kb", "64", "--loads", "1000", "--",
+                     "--n", "200", "400", "--eta", "0.3", "--segment-collisions", "200",
+                     "--box-warm", "1", "--repeats", "2"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [r["n"] for r in lines[0]["rows"]] == [200, 400] and lines[0]["probe_ns"]["64"] > 0
+    assert {r["summary"].get("n") for r in lines[1:]} >= {200, 400}
+    for bad, field in ((["--runs", "0"], "--runs = 0"), (["--pause", "-1"], "--pause = -1"),
+                       (["--probe-kb", "0"], "--probe-kb = 0"), (["--loads", "0"], "--loads = 0")):
+        with pytest.raises(SystemExit):
+            mod.main(bad)
+        assert field in capsys.readouterr().err
