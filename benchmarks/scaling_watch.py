@@ -11,12 +11,14 @@ every figure carries the state of the machine it came from.
 
     python benchmarks/scaling_watch.py --runs 20 [--pause 1] [--probe-kb 4096 16384]
                                        [--loads 5000000] [-- --n 1000 100000 ...]
+    python benchmarks/scaling_watch.py --summarise watch1.jsonl [watch2.jsonl ...]
 
 Prints one JSON line per run (``time``, ``probe_ns`` by working set in kB,
 ``rows``: packing, n, ns_per_collision, growth, log_n_growth), then one
 summary line per packing and size (the growth's median, range and the runs at
 or below log N; the cost's median and range) and one for each probe size.
-Runs of different shapes (sizes, ``--repeats``) are not comparable: each
+``--summarise`` reads the run lines of earlier outputs (summary lines are
+skipped) and prints their summary alone.  Runs of different shapes (sizes, ``--repeats``) are not comparable: each
 size's figure is its cheapest segment, and a run that spreads its segments
 over more time reads a large N lower on a noisy machine.
 """
@@ -82,6 +84,27 @@ def summarise(runs: list[dict]) -> list[dict]:
     return out
 
 
+def read_runs(paths: list[str]) -> list[dict]:
+    """The run lines of earlier outputs of this script, in order."""
+    runs = []
+    for path in paths:
+        with open(path) as f:
+            for k, line in enumerate(f, 1):
+                if not line.strip():
+                    continue
+                try:
+                    d = json.loads(line)
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"{path}, line {k}: not a JSON line of this script ({e})") from None
+                if "summary" in d:
+                    continue
+                if not {"probe_ns", "rows"} <= set(d):
+                    raise ValueError(f"{path}, line {k}: a run line needs 'probe_ns' and 'rows'")
+                d["probe_ns"] = {int(kb): ns for kb, ns in d["probe_ns"].items()}   # (JSON keys are text)
+                runs.append(d)
+    return runs
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     bench_args = []
@@ -94,7 +117,19 @@ def main(argv=None) -> int:
     p.add_argument("--probe-kb", type=int, nargs="*", default=[4096, 16384],
                    help="working sets of the cache probe, kB (none: no probe)")
     p.add_argument("--loads", type=int, default=5_000_000, help="dependent loads per probe size")
+    p.add_argument("--summarise", nargs="+", metavar="FILE",
+                   help="summarise the runs of earlier outputs instead of running")
     args = p.parse_args(argv)
+    if args.summarise:
+        try:
+            runs = read_runs(args.summarise)
+        except (OSError, ValueError) as e:
+            p.error(f"--summarise: {e}")
+        if not runs:
+            p.error(f"--summarise: no run lines in {', '.join(args.summarise)}")
+        for row in summarise(runs):
+            print(json.dumps({"summary": row}), flush=True)
+        return 0
     if args.runs < 1:
         p.error(f"--runs = {args.runs} is not allowed: at least 1 run")
     if not args.pause >= 0:

@@ -297,7 +297,7 @@ def test_cache_probe_chases_each_size_and_refuses_bad_ones(tmp_path):
         mod.probe([64], -1)
 
 
-def test_scaling_watch_summarises_runs_and_refuses_bad_options(capsys):
+def test_scaling_watch_summarises_runs_and_refuses_bad_options(capsys, tmp_path):
     """benchmarks/scaling_watch.py: the summary counts the runs at or below
     log N per packing and size and gives medians and ranges (numbers made up
     here); one real run of tiny sizes prints a run line and the summary; bad
@@ -321,6 +321,18 @@ def test_scaling_watch_summarises_runs_and_refuses_bad_options(capsys):
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     assert [r["n"] for r in lines[0]["rows"]] == [200, 400] and lines[0]["probe_ns"]["64"] > 0
     assert {r["summary"].get("n") for r in lines[1:]} >= {200, 400}
+    # --summarise reads the run lines back (and skips the summary lines): the same summary
+    log = tmp_path / "watch.jsonl"
+    log.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    assert mod.main(["--summarise", str(log)]) == 0
+    again = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert again == lines[1:]
+    (tmp_path / "bad.jsonl").write_text('{"rows": []}\n')
+    for path, field in ((tmp_path / "bad.jsonl", "line 1: a run line needs"),
+                        (tmp_path / "missing.jsonl", "missing.jsonl")):
+        with pytest.raises(SystemExit):
+            mod.main(["--summarise", str(path)])
+        assert field in capsys.readouterr().err
     for bad, field in ((["--runs", "0"], "--runs = 0"), (["--pause", "-1"], "--pause = -1"),
                        (["--probe-kb", "0"], "--probe-kb = 0"), (["--loads", "0"], "--loads = 0")):
         with pytest.raises(SystemExit):
