@@ -18,7 +18,9 @@ Prints one JSON line per run (``time``, ``probe_ns`` by working set in kB,
 summary line per packing and size (the growth's median, range and the runs at
 or below log N; the cost's median and range) and one for each probe size.
 ``--summarise`` reads the run lines of earlier outputs (summary lines are
-skipped) and prints their summary alone.  Runs of different shapes (sizes, ``--repeats``) are not comparable: each
+skipped) and prints their summary alone.  A run that fails, or an
+interrupt, ends the watch with the summary of the runs finished so far.
+Runs of different shapes (sizes, ``--repeats``) are not comparable: each
 size's figure is its cheapest segment, and a run that spreads its segments
 over more time reads a large N lower on a noisy machine.
 """
@@ -140,20 +142,27 @@ def main(argv=None) -> int:
     if args.loads < 1:
         p.error(f"--loads = {args.loads} is not allowed: at least 1 load")
     probe = _cache_probe()
-    runs = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for k in range(args.runs):
-            if k and args.pause:
-                time.sleep(args.pause)
-            pr = probe.probe(args.probe_kb, args.loads, folder=tmp) if args.probe_kb else []
-            rec = {"time": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
-                   "probe_ns": {r["size_kb"]: r["ns_per_load"] for r in pr},
-                   "rows": scaling_run(bench_args)}
-            runs.append(rec)
-            print(json.dumps(rec), flush=True)
-    for row in summarise(runs):
-        print(json.dumps({"summary": row}), flush=True)
-    return 0
+    runs, status = [], 0
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for k in range(args.runs):
+                if k and args.pause:
+                    time.sleep(args.pause)
+                pr = probe.probe(args.probe_kb, args.loads, folder=tmp) if args.probe_kb else []
+                rec = {"time": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
+                       "probe_ns": {r["size_kb"]: r["ns_per_load"] for r in pr},
+                       "rows": scaling_run(bench_args)}
+                runs.append(rec)
+                print(json.dumps(rec), flush=True)
+    except (RuntimeError, KeyboardInterrupt) as e:
+        # (the finished runs are already printed; summarise them too)
+        print(f"scaling_watch: stopped after {len(runs)} of {args.runs} runs: "
+              f"{e if isinstance(e, RuntimeError) else 'interrupted'}", file=sys.stderr)
+        status = 1
+    if runs:
+        for row in summarise(runs):
+            print(json.dumps({"summary": row}), flush=True)
+    return status
 
 
 if __name__ == "__main__":

@@ -207,6 +207,8 @@ def _scaling(args) -> list[dict]:
 
 
 BENCHMARKS = ("paper", "box", "cost", "scaling", "all")
+#: the densest box the benchmarks build: its jittered lattice start fails above ~0.7
+MAX_BOX_PACKING = 0.7
 
 
 def main(argv=None) -> int:
@@ -235,6 +237,24 @@ def main(argv=None) -> int:
     if args.segment_collisions < 1:
         p.error(f"--segment-collisions = {args.segment_collisions} is not allowed: at least 1 "
                 "collision per timed segment")
+    # (checked here, before any scene is built: the scene's own error would
+    # name the box's lengths, not the option)
+    for n in args.n:
+        if n < 1:
+            p.error(f"--n = {n} is not allowed: at least 1 sphere")
+    for eta in args.eta:
+        if not 0.0 < eta <= MAX_BOX_PACKING:
+            p.error(f"--eta = {eta} is not allowed: a packing fraction above 0 and at most "
+                    f"{MAX_BOX_PACKING} (the box starts from a lattice)")
+    if args.repeats < 1:
+        p.error(f"--repeats = {args.repeats} is not allowed: at least 1 timed segment per N")
+    for name in ("paper_warm", "box_warm", "min_seconds"):
+        if not getattr(args, name) >= 0.0:
+            p.error(f"--{name.replace('_', '-')} = {getattr(args, name)} is not allowed: 0 or more")
+    for name in ("paper_collisions", "box_collisions"):
+        if not getattr(args, name) > 0.0:
+            p.error(f"--{name.replace('_', '-')} = {getattr(args, name)} is not allowed: more than 0 "
+                    "collisions per particle")
     if args.quick:
         args.n = [1000]
         args.segment_collisions = min(args.segment_collisions, 5_000)

@@ -333,6 +333,9 @@ def test_scaling_watch_summarises_runs_and_refuses_bad_options(capsys, tmp_path)
         with pytest.raises(SystemExit):
             mod.main(["--summarise", str(path)])
         assert field in capsys.readouterr().err
+    # a run that fails ends the watch with the error and a nonzero status
+    assert mod.main(["--runs", "2", "--probe-kb", "--", "--n", "0"]) == 1
+    assert "stopped after 0 of 2 runs" in capsys.readouterr().err
     for bad, field in ((["--runs", "0"], "--runs = 0"), (["--pause", "-1"], "--pause = -1"),
                        (["--probe-kb", "0"], "--probe-kb = 0"), (["--loads", "0"], "--loads = 0")):
         with pytest.raises(SystemExit):

@@ -175,6 +175,25 @@ def test_bench_refuses_empty_segments(capsys):
     assert "--segment-collisions = 0" in err and "at least 1" in err
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["scaling", "--n", "1000", "0"], "--n = 0 is not allowed: at least 1 sphere"),
+    (["box", "--eta", "-1"], "--eta = -1.0 is not allowed"),
+    (["box", "--eta", "0.8"], "at most 0.7"),
+    (["scaling", "--repeats", "0"], "--repeats = 0 is not allowed"),
+    (["box", "--box-warm", "-1"], "--box-warm = -1.0 is not allowed: 0 or more"),
+    (["paper", "--paper-collisions", "0"], "--paper-collisions = 0.0 is not allowed"),
+])
+def test_bench_refuses_bad_options_by_name(capsys, argv, message):
+    """Sizes, packings and run lengths a benchmark cannot use are refused
+    with the option, the value and what is allowed, before any scene is
+    built (a scene's own error would name the box's lengths instead)."""
+    from granular import bench
+
+    with pytest.raises(SystemExit):
+        bench.main(argv)
+    assert message in capsys.readouterr().err
+
+
 def test_bench_without_arguments_runs_paper_and_box(capsys):
     """``python -m granular.bench`` alone (the issue's command) runs the
     paper's scene and the box (here quick, one packing)."""
