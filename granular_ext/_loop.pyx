@@ -192,6 +192,12 @@ LEGACY_EV_DTYPE = np.dtype([("pt", "f8"), ("pt2", "f8"), ("bt", "f8"), ("ct", "f
                             ("bre", "i2"), ("cd", "i2")])
 CALENDAR_DTYPE = np.dtype([("k", "f8"), ("i", "i4"), ("pad", "i4")])
 
+# the most candidates a partner's walk may gather after a pair collision
+# (_gather_pair); a walk with more (small spheres in cells sized by large
+# ones) is predicted the usual way
+cdef enum:
+    GATHER_MAX = 128
+
 # event types
 cdef enum:
     EV_PAIR = 0
@@ -454,6 +460,8 @@ cdef class Engine:
     cdef public bint prefetch_next
     cdef bint pf_cands    # (larger list scenes still) both partners' candidates at the pop
     cdef int hint         # (large scenes) the runner-up of the event in hand, -1 if none
+    cdef int LI[GATHER_MAX + 1]   # (large periodic boxes with cells) both partners' candidates,
+    cdef int LJ[GATHER_MAX + 1]   # gathered after a pair collision (_gather_pair)
     cdef int pf_a, pf_b   # (large scenes) particles whose candidates this event has requested
     cdef readonly double shell
     cdef readonly int K
@@ -1365,6 +1373,13 @@ cdef class Engine:
                                  self._nb(1, self._rec(i).cc[1], 0),
                                  self._nb(2, self._rec(i).cc[2], 0),
                                  &best, &partner, &best2, &partner2)
+        self._store_pairs(i, best, partner, best2, partner2)
+        return 0
+
+    cdef inline void _store_pairs(self, int i, double best, int partner, double best2,
+                                  int partner2) noexcept:
+        """Keep i's two earliest pair collisions found, with the partners'
+        collision counts (for invalidation), and reschedule i."""
         self.E[i].pt = best if partner >= 0 else INFINITY
         self.E[i].pj = partner
         self.E[i].pc = self.P[partner].nc if partner >= 0 else 0
@@ -1372,6 +1387,69 @@ cdef class Engine:
         self.E[i].pj2 = partner2
         self.E[i].pc2 = self.P[partner2].nc if partner2 >= 0 else 0
         self._schedule(i)
+
+    cdef int _gather_pair(self, int i, int j, int* mi) noexcept:
+        """After a pair collision in a large periodic box with cells: walk
+        both partners' 27 cells side by side (their link loads independent),
+        gathering the candidates into LI and LJ and requesting each record
+        as it is found, so that j's records arrive while i is predicted.
+        Returns j's count and puts i's in mi (each partner itself excluded);
+        -1 in both if either walk holds more than GATHER_MAX.  The lists hold
+        the candidates in the order _scan_walk would fold them."""
+        cdef Periodic periodic
+        cdef CellWalk cwi, cwj
+        cdef CellRec* r = self._rec(i)
+        cdef int a, code, m = 0, n = 0, more_i = 1, more_j = 1
+        periodic.unused = 0
+        self._walk_start(&cwi, self._nb(0, r.cc[0], 0), self._nb(1, r.cc[1], 0),
+                         self._nb(2, r.cc[2], 0), periodic)
+        r = self._rec(j)
+        self._walk_start(&cwj, self._nb(0, r.cc[0], 0), self._nb(1, r.cc[1], 0),
+                         self._nb(2, r.cc[2], 0), periodic)
+        mi[0] = -1
+        while more_i or more_j:
+            if more_i:
+                a = self._walk_next(&cwi, &code, periodic)
+                if a < 0:
+                    more_i = 0
+                else:
+                    prefetch(&self.P[a])
+                    self.LI[m] = (a << NL_SHIFT) | code
+                    m += (a != i)           # (i itself is overwritten: no branch)
+                    if m == GATHER_MAX:
+                        return -1
+            if more_j:
+                a = self._walk_next(&cwj, &code, periodic)
+                if a < 0:
+                    more_j = 0
+                else:
+                    prefetch(&self.P[a])
+                    self.LJ[n] = (a << NL_SHIFT) | code
+                    n += (a != j)
+                    if n == GATHER_MAX:
+                        return -1
+        mi[0] = m
+        return n
+
+    cdef int _predict_gathered(self, int i, const int* L, int m) except -1:
+        """_predict_full for the periodic box's cells with i's candidates
+        gathered beforehand (_gather_pair): the same predictions, folded in
+        the same blocks of 64 as _scan_walk folds them, so the same bits."""
+        cdef Periodic periodic
+        cdef int partner = -1, partner2 = -1, k = 0, c
+        cdef double best, best2
+        periodic.unused = 0
+        self._advance(i, self.t_now)
+        if self.n_bounds:
+            self._predict_boundaries(i)
+        best = self.E[i].bt
+        self._predict_crossing(i)
+        best2 = best
+        while k < m:
+            c = m - k if m - k < 64 else 64
+            self._candidates(i, L + k, c, &best, &partner, &best2, &partner2, periodic)
+            k += c
+        self._store_pairs(i, best, partner, best2, partner2)
         return 0
 
     # -------------------------------------------------------- neighbour lists
@@ -1704,7 +1782,7 @@ cdef class Engine:
         cdef Particle* b = &self.P[j]
         cdef double n[3]
         cdef double d = 0.0, u = 0.0, c, mi, mj, fi, fj, e0i, e0j, e1i, e1j
-        cdef int k, si, sj
+        cdef int k, si, sj, gi = -1, gj = -1
         self._advance(i, T)
         self._advance(j, T)
         for k in range(3):
@@ -1747,10 +1825,19 @@ cdef class Engine:
             self.nch[i] += 1
         if self.P[j].nc == 0:
             self.nch[j] += 1
-        self._predict_full(i)
+        if (self.prefetch_next and not self.use_nl and not self.bitwalk
+                and self.layout == LAYOUT_PERIODIC):
+            gj = self._gather_pair(i, j, &gi)
+        if gj >= 0:
+            self._predict_gathered(i, self.LI, gi)
+        else:
+            self._predict_full(i)
         if self.prefetch_next and self.hint >= 0:
             self._prefetch_hint_partner()
-        self._predict_full(j)
+        if gj >= 0:
+            self._predict_gathered(j, self.LJ, gj)
+        else:
+            self._predict_full(j)
         return 0
 
     cdef int _collide_boundary(self, int i, int kb, double T) except -1:
@@ -2290,6 +2377,25 @@ cdef class Engine:
             self._build_list(i, True)
         for i in range(self.N):
             self._predict_full(i)
+
+    def _gathered(self, int i, int j):
+        """(tests) The candidates _gather_pair gathers for the user's
+        particles i and j (user indices, each partner excluded, in folding
+        order), or None when a walk holds more than GATHER_MAX.  Only for a
+        periodic box with cells."""
+        cdef int gi = -1, gj, k
+        if self.use_nl or self.bitwalk or self.layout != LAYOUT_PERIODIC:
+            raise ValueError("_gathered: only for a periodic box with cells (no neighbour lists)")
+        for name, v in (("i", i), ("j", j)):
+            if not 0 <= v < self.N:
+                raise ValueError(f"_gathered: {name} = {v} is not a particle index (0 to {self.N - 1})")
+        inv = np.empty(self.N, dtype=np.int64)
+        inv[self._perm] = np.arange(self.N)
+        gj = self._gather_pair(<int>inv[i], <int>inv[j], &gi)
+        if gj < 0:
+            return None
+        return ([int(self._perm[self.LI[k] >> NL_SHIFT]) for k in range(gi)],
+                [int(self._perm[self.LJ[k] >> NL_SHIFT]) for k in range(gj)])
 
     def check_calendar(self):
         """Debug: whether the tree kept up by the event loop's updates is the

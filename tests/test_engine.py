@@ -287,6 +287,68 @@ def test_candidate_prefetch_threshold_follows_the_l3_cache_and_changes_no_physic
         assert b._engine.check_calendar()
 
 
+def _small_in_big_cells(seed=2):
+    """A periodic box whose cells, sized by 20 large spheres, each hold many
+    of 4 000 small ones: a walk gathers more than the compiled cap."""
+    big, small = 20, 4000
+    L = ((big + small * 0.1 ** 3) * math.pi / 6 / 0.2) ** (1 / 3)
+    return Scene(species=(Species("big", 1.0, big, mass=1.0), Species("small", 0.1, small, mass=0.001)),
+                 restitution=Restitution.uniform(2, pair=1.0, wall=1.0, base=1.0),
+                 container=Box((L, L, L)), gravity=(0.0, 0.0, 0.0),
+                 initial=RandomInitial(seed=seed, speed=1.0))
+
+
+def test_pair_gather_holds_each_partners_27_cells():
+    """After a pair collision a large periodic box walks both partners'
+    cells side by side (_gather_pair) before predicting them.  Each list
+    holds every sphere of the 27 cells around its partner once, the partner
+    excluded: all within one diameter, none beyond two cells along an axis
+    (checked against the positions, not the cell lists).  Past the compiled
+    cap (small spheres in big cells) it gives up."""
+    from granular.simulation import _grid
+
+    sim = granular.Simulation(elastic_box(n=400, eta=0.3, seed=5))
+    sim.run(events=5_000)
+    eng = sim._engine
+    assert not eng.use_nl and eng.layout == 2
+    _, size, _, _, box = _grid(sim.scene, sim.positions)
+    size, box = np.array(size), np.array(box)
+    x = sim.positions
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        i, j = (int(v) for v in rng.choice(400, size=2, replace=False))
+        lists = eng._gathered(i, j)
+        for me, got in zip((i, j), lists):
+            assert len(got) == len(set(got)) and me not in got
+            d = x - x[me]
+            d -= box * np.round(d / box)            # nearest image
+            near = set(np.flatnonzero(np.linalg.norm(d, axis=1) <= 1.0)) - {me}
+            assert near <= set(got)
+            assert np.all(np.abs(d[got]) <= 2 * size * (1 + 1e-9))
+    dense = granular.Simulation(_small_in_big_cells())
+    assert dense._engine._gathered(0, 1) is None
+    with pytest.raises(ValueError, match="i = 400 is not a particle index"):
+        eng._gathered(400, 0)
+    with pytest.raises(ValueError, match="only for a periodic box with cells"):
+        granular.Simulation(elastic_box(n=400, eta=0.5))._engine._gathered(0, 1)
+
+
+def test_pair_gather_changes_no_trajectory():
+    """Forcing the large-scene path (the gathered walks and every prefetch)
+    on in small periodic boxes gives the same bits as the path without it,
+    also where the walks exceed the gather's cap and fall back to the usual
+    prediction."""
+    for scene in (elastic_box(n=400, eta=0.3, seed=7), elastic_box(n=400, eta=0.2, seed=8, c=0.9),
+                  _small_in_big_cells(seed=3)):
+        a, b = granular.Simulation(scene), granular.Simulation(scene)
+        assert not a._engine.prefetch_next and not a._engine.use_nl
+        b._engine.prefetch_next = True
+        a.run(events=20_000)
+        b.run(events=20_000)
+        _assert_identical(a, b)
+        assert b._engine.check_calendar()
+
+
 def test_hot_arrays_are_cache_line_and_huge_page_aligned():
     from granular_ext._loop import _aligned
 
