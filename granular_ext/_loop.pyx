@@ -1394,8 +1394,8 @@ cdef class Engine:
         gathering the candidates into LI and LJ and requesting each record
         as it is found, so that j's records arrive while i is predicted.
         Returns j's count and puts i's in mi (each partner itself excluded);
-        -1 in both if either walk holds more than GATHER_MAX.  The lists hold
-        the candidates in the order _scan_walk would fold them."""
+        -1 in both once either walk finds GATHER_MAX candidates.  The lists
+        hold the candidates in the order _scan_walk would fold them."""
         cdef Periodic periodic
         cdef CellWalk cwi, cwj
         cdef CellRec* r = self._rec(i)
@@ -2381,8 +2381,8 @@ cdef class Engine:
     def _gathered(self, int i, int j):
         """(tests) The candidates _gather_pair gathers for the user's
         particles i and j (user indices, each partner excluded, in folding
-        order), or None when a walk holds more than GATHER_MAX.  Only for a
-        periodic box with cells."""
+        order), or None once a walk finds GATHER_MAX (128) candidates.  Only
+        for a periodic box with cells."""
         cdef int gi = -1, gj, k
         if self.use_nl or self.bitwalk or self.layout != LAYOUT_PERIODIC:
             raise ValueError("_gathered: only for a periodic box with cells (no neighbour lists)")

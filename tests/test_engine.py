@@ -289,7 +289,7 @@ def test_candidate_prefetch_threshold_follows_the_l3_cache_and_changes_no_physic
 
 def _small_in_big_cells(seed=2):
     """A periodic box whose cells, sized by 20 large spheres, each hold many
-    of 4 000 small ones: a walk gathers more than the compiled cap."""
+    of 4 000 small ones: a walk reaches the compiled cap of 128."""
     big, small = 20, 4000
     L = ((big + small * 0.1 ** 3) * math.pi / 6 / 0.2) ** (1 / 3)
     return Scene(species=(Species("big", 1.0, big, mass=1.0), Species("small", 0.1, small, mass=0.001)),
