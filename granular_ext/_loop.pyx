@@ -236,7 +236,7 @@ def _cache_bytes(int level):
                     continue
             with open(d + "/size") as f:
                 text = f.read().strip().upper()
-            mult = {"K": 1024, "M": 1024 * 1024}.get(text[-1:], 1)
+            mult = {"K": 1024, "M": 1024 * 1024}.get(text[len(text) - 1:], 1)   # (no wraparound here)
             return int(text.rstrip("KM")) * mult
         except (OSError, ValueError):
             continue

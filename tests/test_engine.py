@@ -239,6 +239,30 @@ def test_large_scene_prefetch_path_changes_nothing(neighbour_list):
     assert fetch._engine.check_calendar()
 
 
+def test_cache_sizes_fall_back_to_sysfs(monkeypatch, tmp_path):
+    """Where sysconf does not know the L2 size, the cache sizes are read
+    from sysfs (e.g. "512K", "32M"); a cache that neither names is None."""
+    import glob
+    import os
+
+    from granular_ext import _loop
+
+    def no_sysconf(name):
+        raise ValueError(name)
+
+    monkeypatch.setattr(os, "sysconf", no_sysconf)
+    for level, size in ((2, "512K"), (3, "32M")):
+        d = tmp_path / f"index{level}"
+        d.mkdir()
+        (d / "level").write_text(f"{level}\n")
+        (d / "size").write_text(size + "\n")
+    real_glob = glob.glob
+    monkeypatch.setattr(glob, "glob", lambda pattern: sorted(real_glob(str(tmp_path / "index*"))))
+    assert _loop._cache_bytes(2) == 512 * 1024
+    assert _loop._cache_bytes(3) == 32 * 1024 * 1024
+    assert _loop._cache_bytes(1) is None
+
+
 def test_prefetch_threshold_follows_the_l2_cache():
     from granular_ext import _loop
 
