@@ -4,7 +4,7 @@ scaling``, each just after a cache probe, and what they add up to.
 The growth of the cost per collision from N = 1 000 to 100 000 depends on how
 much of the shared L3 cache the machine's other tenants leave at that moment
 (benchmarks/RESULTS.md), so one run says little: this script takes many, the
-way the README's spell table was taken.  Each run is a fresh process
+way the spell table (README, benchmarks/RESULTS.md) was taken.  Each run is a fresh process
 (``python -m granular.bench scaling`` with the arguments after ``--``), and
 ``benchmarks/cache_probe.py``'s dependent load is timed just before it, so
 every figure carries the state of the machine it came from.
