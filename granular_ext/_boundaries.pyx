@@ -17,7 +17,7 @@ simulation warns once when it is attached).
 
 import numpy as np
 cimport numpy as cnp
-from libc.math cimport sqrt, floor, sin, cos, fabs, INFINITY, M_PI, isfinite
+from libc.math cimport sqrt, floor, sin, cos, fabs, INFINITY, M_PI, isfinite, fmax
 
 from granular_ext._kinematics cimport first_contact
 
@@ -219,16 +219,28 @@ cdef class CylinderWall(CompiledBoundary):
 
     cdef double c_predict(self, double t, const double* x, const double* v,
                           double radius, int* recheck) except? -2.0:
-        cdef double a = v[0] * v[0] + v[1] * v[1]
-        cdef double b, c, Rr
+        cdef double ux = v[0], uy = v[1], s = 0.0
+        cdef double a = ux * ux + uy * uy
+        cdef double b, c, Rr, tau
         recheck[0] = 0
-        if a == 0.0:
+        if ux == 0.0 and uy == 0.0:
             return INFINITY
+        if a < 1e-200:
+            # |u| below about 1e-100: |u|^2 and the discriminant lose their
+            # digits to underflow (a radial speed of 4e-162 gave a contact
+            # now, on the axis): solve for tau |u|_max, with u scaled to it
+            s = fmax(fabs(ux), fabs(uy))
+            ux = ux / s
+            uy = uy / s
+            a = ux * ux + uy * uy
         Rr = self.radius - radius
-        b = x[0] * v[0] + x[1] * v[1]
+        b = x[0] * ux + x[1] * uy
         c = x[0] * x[0] + x[1] * x[1] - Rr * Rr
         # gap g(tau) = (R-r)^2 - |rho(tau)|^2 = -c - 2 b tau - a tau^2
-        return t + first_contact(-c, -2.0 * b, -a)
+        tau = first_contact(-c, -2.0 * b, -a)
+        if s > 0.0:
+            tau = tau / s           # (beyond the largest double: never)
+        return t + tau
 
     cdef int c_contact(self, double t, const double* x, const double* v,
                        double radius, double* n, double* vw) except -1:

@@ -29,7 +29,7 @@ import ctypes
 import numpy as np
 cimport numpy as cnp
 from cpython.ref cimport PyObject
-from libc.math cimport sqrt, floor, fabs, nextafterf, INFINITY
+from libc.math cimport sqrt, floor, fabs, fmax, nextafterf, INFINITY
 from libc.stdint cimport int64_t, uint16_t, uint32_t, uint64_t
 
 from granular_ext._kinematics cimport first_contact
@@ -43,6 +43,7 @@ cnp.import_array()
 cdef extern from *:
     void prefetch "__builtin_prefetch" (const void* addr) noexcept nogil
     int ctz64 "__builtin_ctzll" (unsigned long long x) noexcept nogil
+    long expect "__builtin_expect" (long x, long expected) noexcept nogil
 
 # index (0..3) of the smallest of four keys, the first one on ties, as a
 # tournament of selects the compiler can turn into conditional moves
@@ -1721,10 +1722,19 @@ cdef class Engine:
                     dvy = avy - b.v[1]
                     dvz = avz - b.v[2]
                 ak = dvx * dvx + dvy * dvy + dvz * dvz
-                disc = bk * bk - ak * ck
-                if disc <= 0.0:
-                    continue           # a miss (or a graze within rounding)
-                tc = T + ck / (-bk + sqrt(disc))
+                if expect(ak < 1e-200, 0):
+                    # |dv| below about 1e-100: ak and the discriminant lose
+                    # their digits to underflow (a relative speed of 1e-165
+                    # missed its collision), so solve for tau |dv|_max instead
+                    tc = self._slow_root(bk, ck, dvx, dvy, dvz)
+                    if tc == INFINITY:
+                        continue
+                    tc = T + tc
+                else:
+                    disc = bk * bk - ak * ck
+                    if disc <= 0.0:
+                        continue           # a miss (or a graze within rounding)
+                    tc = T + ck / (-bk + sqrt(disc))
             if tc < tb2:
                 if tc < tb:
                     tb2 = tb
@@ -1738,6 +1748,20 @@ cdef class Engine:
         partner[0] = pbest
         best2[0] = tb2
         partner2[0] = p2
+
+    cdef double _slow_root(self, double bk, double ck, double dvx, double dvy,
+                           double dvz) noexcept:
+        """The pair root ck / (-bk + sqrt(bk^2 - ak ck)) of an approaching pair
+        (bk < 0, ck > 0) whose relative velocity is so slow that its square
+        underflows: with the velocity scaled by its largest component s, the
+        root in s tau; INFINITY for a miss or beyond the largest double."""
+        cdef double sv = fmax(fabs(dvx), fmax(fabs(dvy), fabs(dvz)))
+        cdef double ux = dvx / sv, uy = dvy / sv, uz = dvz / sv
+        cdef double b = bk / sv, a = ux * ux + uy * uy + uz * uz
+        cdef double disc = b * b - a * ck
+        if disc <= 0.0:
+            return INFINITY
+        return (ck / (-b + sqrt(disc))) / sv
 
     cdef void _predict_escape(self, int i) noexcept:
         """Earliest time at which i may be shell/2 from its list centre: a safe

@@ -798,6 +798,30 @@ def test_subnormal_speed_on_a_cell_face_does_not_livelock():
     assert sim.time == 0.1
 
 
+@pytest.mark.parametrize("speed", [1.0, 1e-99, 1e-101, 1e-155, 1e-160, 1e-165, 1e-250])
+@pytest.mark.parametrize("lists", [False, True])
+def test_very_slow_pairs_collide_on_time(speed, lists):
+    """Two spheres closing a gap of 0.5 diameters at relative speed 2 s
+    collide at 0.25 / s, touching, however small s is (as long as it is a
+    normal float): below |dv| of about 1e-100 the pair root is solved with
+    the velocity scaled, since |dv|^2 underflows (at s = 1e-160 the plain
+    root was 2e-6 late, at 1e-165 the collision was missed)."""
+    pos = np.array([[2.0, 5.0, 5.0], [3.5, 5.0, 5.0]])
+    vel = np.array([[speed, 0.0, 0.0], [-speed, 0.0, 0.0]])
+    sc = Scene(species=(Species("a", 1.0, 2, mass=1.0),),
+               restitution=Restitution.uniform(1, pair=1.0, wall=1.0, base=1.0),
+               container=Box((10.0, 10.0, 10.0)), gravity=(0.0, 0.0, 0.0),
+               initial=GivenInitial(pos, vel))
+    sim = granular.Simulation(sc, neighbour_list=lists)
+    assert sim._engine.use_nl == lists
+    sim.run(events=1)
+    assert sim.counters["pair"] == 1
+    assert sim.time == pytest.approx(0.25 / speed, rel=1e-12)
+    x = sim.positions
+    assert x[1, 0] - x[0, 0] == pytest.approx(1.0, rel=1e-12)
+    assert np.array_equal(sim.velocities[:, 0], [-speed, speed])
+
+
 def _closed(scene):
     return scene.evolve(container=Box(scene.container.lengths, periodic=(False, False, False)))
 

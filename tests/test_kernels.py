@@ -429,6 +429,28 @@ def test_cylinder_predict(rho, phi, v, t, zero_v, gz):
     check_prediction(cylinder_gap(x, v, R, r, t), t, tc, 1.0, tol=1e-14 + rounding(t, tc, R, v))
 
 
+@pytest.mark.parametrize("speed", [1.0, 1e-99, 1e-101, 4.0293053215153884e-162, 1e-200, 1e-300])
+@pytest.mark.parametrize("x0", [(0.0, 0.0), (0.03, 0.01)])
+def test_cylinder_predict_very_slow(speed, x0):
+    """However slow the radial motion (a normal float), the contact is where
+    the sphere meets the wall: below |u| of about 1e-100 the root is solved
+    with u scaled, since |u|^2 underflows (hypothesis found a sphere on the
+    axis at 4e-162 declared touching at once)."""
+    R, r, t = 0.0725, 2.5e-3, 2.0
+    b = CylinderWall(R)
+    b.attach((0.0, 0.0, -9.81))
+    x = np.array([x0[0], x0[1], 0.1])
+    e = np.array([0.6, -0.8, 0.0])
+    v = speed * e
+    tc = b.predict(t, x, v, r)
+    # |rho + u tau| = R - r along the unit direction e, at distance tau |u|
+    rho = x[:2]
+    p = rho @ e[:2]
+    dist = -p + math.sqrt(p * p - (rho @ rho - (R - r) ** 2))
+    assert tc - t == pytest.approx(dist / speed, rel=1e-12)
+    assert b.predict(t, x, np.zeros(3), r) == math.inf
+
+
 @pytest.mark.parametrize("phi", [0.0, 1.0, 2.5, 4.0])
 def test_cylinder_predict_touching_at_t0(phi):
     R, r, t = 0.0725, 2.5e-3, 3.0
