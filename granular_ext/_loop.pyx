@@ -1774,6 +1774,9 @@ cdef class Engine:
             d = (q.p[k] - self.clo[k]) - <double>x0[k]
             d0 += d * d
             v2 += q.v[k] * q.v[k]
+        if expect(v2 < 1e-200, 0):
+            self._predict_escape_slow(i, d0)
+            return
         if self.has_g:
             g = sqrt(self.g[0] * self.g[0] + self.g[1] * self.g[1] + self.g[2] * self.g[2])
             tau = first_contact(0.5 * self.shell - sqrt(d0), -sqrt(v2), -0.5 * g)
@@ -1783,6 +1786,31 @@ cdef class Engine:
             for k in range(3):
                 bd += ((q.p[k] - self.clo[k]) - <double>x0[k]) * q.v[k]
             tau = first_contact(0.25 * self.shell * self.shell - d0, -2.0 * bd, -v2)
+        self.E[i].ct = q.t + tau
+        self.E[i].cd = -2
+
+    cdef void _predict_escape_slow(self, int i, double d0) noexcept:
+        """_predict_escape for |v| below about 1e-100, where |v|^2 underflows:
+        with v scaled by its largest component sv (straight flight: the exit
+        solved for tau sv; under gravity |v| = sv |v / sv|)."""
+        cdef Particle* q = &self.P[i]
+        cdef double sv, v2 = 0.0, g, tau, bd = 0.0
+        cdef double u[3]
+        cdef int k
+        cdef float* x0 = self.E[i].x0
+        sv = fmax(fabs(q.v[0]), fmax(fabs(q.v[1]), fabs(q.v[2])))
+        if sv == 0.0:
+            sv = 1.0
+        for k in range(3):
+            u[k] = q.v[k] / sv
+            v2 += u[k] * u[k]
+        if self.has_g:
+            g = sqrt(self.g[0] * self.g[0] + self.g[1] * self.g[1] + self.g[2] * self.g[2])
+            tau = first_contact(0.5 * self.shell - sqrt(d0), -sv * sqrt(v2), -0.5 * g)
+        else:
+            for k in range(3):
+                bd += ((q.p[k] - self.clo[k]) - <double>x0[k]) * u[k]
+            tau = first_contact(0.25 * self.shell * self.shell - d0, -2.0 * bd, -v2) / sv
         self.E[i].ct = q.t + tau
         self.E[i].cd = -2
 

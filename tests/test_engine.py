@@ -822,6 +822,23 @@ def test_very_slow_pairs_collide_on_time(speed, lists):
     assert np.array_equal(sim.velocities[:, 0], [-speed, speed])
 
 
+@pytest.mark.parametrize("speed", [1.0, 1e-99, 1e-101, 1e-160, 1e-250])
+def test_very_slow_sphere_leaves_its_neighbour_list_on_time(speed):
+    """A sphere drifting across its list's shell expires the list when it
+    has moved shell / 2, however slowly it moves (|v|^2 underflows below
+    about 1e-100: the exit is then solved with v scaled)."""
+    pos = np.array([[2.0, 5.0, 5.0], [5.0, 5.0, 5.0]])
+    vel = np.array([[0.0, speed, 0.0], [0.0, 0.0, 0.0]])
+    sc = Scene(species=(Species("a", 1.0, 2, mass=1.0),),
+               restitution=Restitution.uniform(1, pair=1.0, wall=1.0, base=1.0),
+               container=Box((10.0, 10.0, 10.0)), gravity=(0.0, 0.0, 0.0),
+               initial=GivenInitial(pos, vel))
+    eng = granular.Simulation(sc, neighbour_list=True)._engine
+    ct = eng.get_state()["E"]["ct"][np.argsort(eng.get_state()["perm"])]
+    assert ct[0] == pytest.approx(0.5 * eng.shell / speed, rel=1e-6)    # (the centre is single precision)
+    assert ct[1] == math.inf
+
+
 def _closed(scene):
     return scene.evolve(container=Box(scene.container.lengths, periodic=(False, False, False)))
 
