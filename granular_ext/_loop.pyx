@@ -199,6 +199,16 @@ CALENDAR_DTYPE = np.dtype([("k", "f8"), ("i", "i4"), ("pad", "i4")])
 cdef enum:
     GATHER_MAX = 128
 
+# a particle's second candidate after its earliest was promoted in its place
+# (a stale earliest, a valid second): the next is not known, unlike -1 (none
+# before the boundary contact or list expiry).  A cell crossing then keeps
+# only a new candidate earlier than the earliest: filling the unknown second
+# with a later one would let a later promotion skip a candidate between them
+# (a missed collision, found by a random soak: a cooling gas at packing 0.3
+# overlapped by 0.4 % after 190 000 events)
+cdef enum:
+    PJ_UNKNOWN = -2
+
 # event types
 cdef enum:
     EV_PAIR = 0
@@ -1979,6 +1989,10 @@ cdef class Engine:
         # its particles into the two earliest candidates
         best, partner = self.E[i].pt, self.E[i].pj
         best2, partner2 = self.E[i].pt2, self.E[i].pj2
+        if partner2 == PJ_UNKNOWN:
+            # (after a promotion: the stored earliest is known, what follows
+            # it is not, so only a candidate earlier than it may be kept)
+            best2 = best
         if self.bitwalk:
             layer = 2 * c - old         # (a closed axis: no wrap; outside the grid: padding)
             mask = self._mask9(i, k, layer)
@@ -1992,6 +2006,8 @@ cdef class Engine:
             A[k] = self._nb(k, c, 2 if up else 1)
             found = A[k].n and self._scan_cells(i, A[0], A[1], A[2], &best, &partner, &best2,
                                                 &partner2)
+        if partner2 == PJ_UNKNOWN:
+            best2 = INFINITY
         if found:
             if partner != self.E[i].pj or best != self.E[i].pt:
                 if partner2 == self.E[i].pj and best2 == self.E[i].pt:
@@ -2081,7 +2097,7 @@ cdef class Engine:
                     self.E[i].pj = j
                     self.E[i].pc = self.E[i].pc2
                     self.E[i].pt2 = INFINITY
-                    self.E[i].pj2 = -1
+                    self.E[i].pj2 = PJ_UNKNOWN     # (not -1: none, but not known)
                     self._schedule(i)
                 else:
                     self._predict_full(i)

@@ -839,6 +839,29 @@ def test_very_slow_sphere_leaves_its_neighbour_list_on_time(speed):
     assert ct[1] == math.inf
 
 
+def test_a_promoted_candidate_is_not_followed_by_a_guess():
+    """After a stale earliest candidate is replaced by a valid second one,
+    what follows is unknown; a cell crossing must not fill that gap with a
+    later candidate of its new layer, or a later promotion skips a pair in
+    between.  Found by a random soak: this cooling gas (walls in z) missed
+    a collision after 190 000 events and overlapped by 0.4 %."""
+    L = 12.494267413746709
+    sc = Scene(species=(Species("a", 1.0, 1005, mass=1.0),),
+               restitution=Restitution(pair=((0.752851109171035,),), wall=(1.0,), base=(1.0,)),
+               container=Box((L, L, L), periodic=(True, True, False)), gravity=(0.0, 0.0, 0.0),
+               initial=RandomInitial(seed=778057540, speed=1.0))
+    sim = granular.Simulation(sc)
+    for _ in range(25):
+        sim.run(events=10_000)
+        x = sim.positions
+        d = x[:, None, :] - x[None, :, :]
+        d[..., :2] -= L * np.round(d[..., :2] / L)
+        r = np.sqrt((d ** 2).sum(-1))
+        np.fill_diagonal(r, np.inf)
+        assert r.min() >= 1.0 - 1e-9, (sim.counters["events"], r.min())
+    assert sim._engine.check_calendar()
+
+
 def _closed(scene):
     return scene.evolve(container=Box(scene.container.lengths, periodic=(False, False, False)))
 
