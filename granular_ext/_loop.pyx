@@ -204,7 +204,7 @@ cdef enum:
 # before the boundary contact or list expiry).  A cell crossing then keeps
 # only a new candidate earlier than the earliest: filling the unknown second
 # with a later one would let a later promotion skip a candidate between them
-# (a missed collision, found by a random soak: a cooling gas at packing 0.3
+# (a missed collision, found by a random soak: a cooling gas at packing 0.27
 # overlapped by 0.4 % after 190 000 events)
 cdef enum:
     PJ_UNKNOWN = -2

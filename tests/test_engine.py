@@ -798,6 +798,15 @@ def test_subnormal_speed_on_a_cell_face_does_not_livelock():
     assert sim.time == 0.1
 
 
+def _two_elastic_spheres(positions, velocities):
+    """Two unit spheres, elastic, in a periodic box of side 10 without gravity."""
+    return Scene(species=(Species("a", 1.0, 2, mass=1.0),),
+                 restitution=Restitution.uniform(1, pair=1.0, wall=1.0, base=1.0),
+                 container=Box((10.0, 10.0, 10.0)), gravity=(0.0, 0.0, 0.0),
+                 initial=GivenInitial(np.array(positions, dtype=float),
+                                      np.array(velocities, dtype=float)))
+
+
 @pytest.mark.parametrize("speed", [1.0, 1e-99, 1e-101, 1e-155, 1e-160, 1e-165, 1e-250])
 @pytest.mark.parametrize("lists", [False, True])
 def test_very_slow_pairs_collide_on_time(speed, lists):
@@ -806,12 +815,8 @@ def test_very_slow_pairs_collide_on_time(speed, lists):
     normal float): below |dv| of about 1e-100 the pair root is solved with
     the velocity scaled, since |dv|^2 underflows (at s = 1e-160 the plain
     root was 2e-6 late, at 1e-165 the collision was missed)."""
-    pos = np.array([[2.0, 5.0, 5.0], [3.5, 5.0, 5.0]])
-    vel = np.array([[speed, 0.0, 0.0], [-speed, 0.0, 0.0]])
-    sc = Scene(species=(Species("a", 1.0, 2, mass=1.0),),
-               restitution=Restitution.uniform(1, pair=1.0, wall=1.0, base=1.0),
-               container=Box((10.0, 10.0, 10.0)), gravity=(0.0, 0.0, 0.0),
-               initial=GivenInitial(pos, vel))
+    sc = _two_elastic_spheres([[2.0, 5.0, 5.0], [3.5, 5.0, 5.0]],
+                              [[speed, 0.0, 0.0], [-speed, 0.0, 0.0]])
     sim = granular.Simulation(sc, neighbour_list=lists)
     assert sim._engine.use_nl == lists
     sim.run(events=1)
@@ -827,14 +832,11 @@ def test_very_slow_sphere_leaves_its_neighbour_list_on_time(speed):
     """A sphere drifting across its list's shell expires the list when it
     has moved shell / 2, however slowly it moves (|v|^2 underflows below
     about 1e-100: the exit is then solved with v scaled)."""
-    pos = np.array([[2.0, 5.0, 5.0], [5.0, 5.0, 5.0]])
-    vel = np.array([[0.0, speed, 0.0], [0.0, 0.0, 0.0]])
-    sc = Scene(species=(Species("a", 1.0, 2, mass=1.0),),
-               restitution=Restitution.uniform(1, pair=1.0, wall=1.0, base=1.0),
-               container=Box((10.0, 10.0, 10.0)), gravity=(0.0, 0.0, 0.0),
-               initial=GivenInitial(pos, vel))
+    sc = _two_elastic_spheres([[2.0, 5.0, 5.0], [5.0, 5.0, 5.0]],
+                              [[0.0, speed, 0.0], [0.0, 0.0, 0.0]])
     eng = granular.Simulation(sc, neighbour_list=True)._engine
-    ct = eng.get_state()["E"]["ct"][np.argsort(eng.get_state()["perm"])]
+    st = eng.get_state()
+    ct = st["E"]["ct"][np.argsort(st["perm"])]
     assert ct[0] == pytest.approx(0.5 * eng.shell / speed, rel=1e-6)    # (the centre is single precision)
     assert ct[1] == math.inf
 
