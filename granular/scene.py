@@ -627,7 +627,8 @@ class RandomInitial(_Serial):
     whose fill region has packing fraction <= 0.2 (at least one diameter above
     the base top), for a box the whole box.  ``placement``: "random"
     (sequential insertion), "lattice" (jittered FCC) or "auto" (random if the
-    fill packing fraction is <= 0.25, else lattice).
+    fill packing fraction is <= 0.25, or <= 0.3 where no lattice of spacing
+    above the largest diameter fits, else lattice).
     """
 
     seed: int = attrs.field(default=0, converter=_integer("seed", 0))
@@ -942,7 +943,21 @@ class Scene:
             return "given"
         if ini.placement != "auto":
             return ini.placement
-        return "random" if self.fill_packing_fraction() <= AUTO_LATTICE_ABOVE else "lattice"
+        eta = self.fill_packing_fraction()
+        if eta <= AUTO_LATTICE_ABOVE:
+            return "random"
+        if eta <= RANDOM_PLACEMENT_LIMIT and not self._lattice_fits():
+            return "random"   # e.g. small spheres among large ones: the lattice spacing is the largest
+        return "lattice"
+
+    def _lattice_fits(self) -> bool:
+        """Whether an FCC lattice of spacing > largest diameter has a site per particle."""
+        rmax = 0.5 * self.max_diameter
+        lo, hi, rc = self._species_region(rmax)
+        periodic = (tuple(self.container.periodic) if isinstance(self.container, Box)
+                    else (False, False, False))
+        found = _fcc_search(lo, hi, periodic, rc, self.n_particles, self.max_diameter)
+        return found is not None and found[1] > self.max_diameter * (1 + 1e-9)
 
     def _check_random(self) -> None:
         ini = self.initial

@@ -394,7 +394,9 @@ class Simulation:
     # --------------------------------------------------------------- checking
     def check(self, tolerance: float = 1e-9) -> None:
         """Raise AssertionError if a pair overlaps by more than ``tolerance``
-        times its contact distance or a sphere is outside a boundary."""
+        times its contact distance (periodic axes wrapped), a sphere is
+        outside a boundary, a coordinate is not finite, or the event
+        calendar is not the one its candidate events define."""
         from scipy.spatial import cKDTree
 
         x = self.positions
@@ -402,16 +404,20 @@ class Simulation:
         if not np.all(np.isfinite(x)) or not np.all(np.isfinite(self.velocities)):
             raise AssertionError("non-finite positions or velocities")
         box = None
-        if isinstance(self.scene.container, Box) and all(self.scene.container.periodic):
-            box = np.array(self.scene.container.lengths)
-            x = np.mod(x, box)
-            x[x >= box] = 0.0
+        c = self.scene.container
+        if isinstance(c, Box) and any(c.periodic):
+            # a boxsize of 0 leaves an axis open (scipy's cKDTree): walled axes
+            periodic = np.array(c.periodic)
+            box = np.where(periodic, np.array(c.lengths), 0.0)
+            x = x.copy()
+            x[:, periodic] = np.mod(x[:, periodic], box[periodic])
+            x[:, periodic] = np.where(x[:, periodic] >= box[periodic], 0.0, x[:, periodic])
         tree = cKDTree(x, boxsize=box)
         pairs = tree.query_pairs(2 * r.max() * (1 - 1e-15), output_type="ndarray")
         if len(pairs):
             d = x[pairs[:, 0]] - x[pairs[:, 1]]
             if box is not None:
-                d -= box * np.round(d / box)
+                d -= np.where(periodic, box * np.round(d / np.where(periodic, box, 1.0)), 0.0)
             dist = np.linalg.norm(d, axis=1)
             sigma = r[pairs[:, 0]] + r[pairs[:, 1]]
             bad = dist < sigma * (1 - tolerance)
@@ -430,6 +436,8 @@ class Simulation:
             if np.any(bad):
                 i = int(np.flatnonzero(bad)[0])
                 raise AssertionError(f"particle {i} at {pos[i]} is outside {b!r} at t = {self.time!r}")
+        if not self._engine.check_calendar():
+            raise AssertionError(f"the event calendar disagrees with its candidates at t = {self.time!r}")
 
     def __repr__(self) -> str:
         return (f"Simulation(N={self.n_particles}, species={self.counts}, t={self.time:.6g} s, "

@@ -985,3 +985,50 @@ def test_state_with_narrower_list_rows_restores():
     b.run(events=20_000)
     _assert_identical(a, b)
     assert b._engine.check_calendar()
+
+
+# =========================================================================== the checker itself
+
+@pytest.mark.parametrize("periodic", [(True, False, False), (False, True, True), (True, True, True)])
+def test_check_sees_an_overlap_across_a_periodic_face(monkeypatch, periodic):
+    """``sim.check()`` wraps the periodic axes of a partly periodic box too:
+    two spheres across a periodic face that overlap through it are caught,
+    and the same two spheres across a wall are not an overlap."""
+    L = 10.0
+    axis = periodic.index(True)
+    a, b = np.full(3, 5.0), np.full(3, 5.0)
+    a[axis], b[axis] = 0.2, L - 0.3              # 0.5 apart through the face, diameter 1
+    sc = Scene(species=(Species("a", 1.0, 2, mass=1.0),), restitution=Restitution.uniform(1),
+               container=Box((L, L, L), periodic=periodic), gravity=(0.0, 0.0, 0.0),
+               initial=GivenInitial(np.array([[2.0, 2.0, 2.0], [7.0, 7.0, 7.0]]), np.zeros((2, 3))))
+    sim = granular.Simulation(sc)
+    sim.check()
+    monkeypatch.setattr(granular.Simulation, "positions", property(lambda s: np.array([a, b])))
+    with pytest.raises(AssertionError, match="overlap"):
+        sim.check()
+    if not all(periodic):
+        wall = periodic.index(False)
+        a2, b2 = np.full(3, 5.0), np.full(3, 5.0)
+        a2[wall], b2[wall] = 0.6, L - 0.6        # near both walls, far apart: no overlap
+        monkeypatch.setattr(granular.Simulation, "positions", property(lambda s: np.array([a2, b2])))
+        sim.check()
+
+
+def test_check_consults_the_event_calendar(monkeypatch):
+    sim = granular.Simulation(elastic_box(n=100, eta=0.2))
+    sim.run(events=500)
+    sim.check()
+
+    class Disagreeing:
+        def __init__(self, engine):
+            self._e = engine
+
+        def __getattr__(self, name):
+            return getattr(self._e, name)
+
+        def check_calendar(self):
+            return False
+
+    monkeypatch.setattr(sim, "_engine", Disagreeing(sim._engine))
+    with pytest.raises(AssertionError, match="calendar"):
+        sim.check()

@@ -14,9 +14,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
+import granular
 from granular.errors import ValidationError
 from granular.scene import (
-    Box, Cylinder, GivenInitial, RandomInitial, Restitution, SawtoothDrive, Scene,
+    AUTO_LATTICE_ABOVE, RANDOM_PLACEMENT_LIMIT, Box, Cylinder, GivenInitial, RandomInitial, Restitution, SawtoothDrive, Scene,
     SinusoidalDrive, Species, Stabilisers, StaticBase, paper_scene,
 )
 
@@ -391,6 +392,27 @@ def test_auto_switches_to_lattice():
     pos, _ = s.initial_state()
     assert_inside(s, pos)
     assert pos[:, 2].max() <= 0.008 and min_gap(pos, s.radii) > 0
+
+
+def test_auto_places_at_random_where_no_lattice_fits():
+    """Small spheres among large ones: a lattice spaced by the largest
+    diameter has too few sites at fill packing 0.29, random placement fits
+    them, and "auto" takes it (it refused the scene before)."""
+    L = 6.023834604440508
+    s = Scene(species=(Species("a", 1.0, 105, mass=1.0), Species("b", 0.45, 172, mass=0.1)),
+              restitution=Restitution.uniform(2), container=Box((L, L, L), periodic=(True, False, False)),
+              gravity=(0.0, 0.0, 0.0), initial=RandomInitial(seed=5, speed=1.0))
+    assert AUTO_LATTICE_ABOVE < s.fill_packing_fraction() <= RANDOM_PLACEMENT_LIMIT
+    assert s.placement() == "random"
+    with pytest.raises(ValidationError, match="no FCC lattice"):
+        s.evolve(initial=RandomInitial(seed=5, placement="lattice")).initial_state()
+    pos, _ = s.initial_state()
+    assert_inside(s, pos)
+    granular.Simulation(s).check()           # no overlap, across the periodic face too
+    # where a lattice fits, "auto" still takes it
+    fits = s.evolve(species=(Species("a", 1.0, 105, mass=1.0), Species("b", 0.95, 10, mass=0.1)))
+    assert AUTO_LATTICE_ABOVE < fits.fill_packing_fraction() <= RANDOM_PLACEMENT_LIMIT
+    assert fits.placement() == "lattice"
 
 
 def test_monolayer_lattice_in_cylinder():

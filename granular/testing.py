@@ -1,0 +1,222 @@
+"""Random scenes and the invariants every run must keep: the tools of a soak.
+
+A soak draws scenes at random (:func:`random_scene`), runs each for a random
+number of events and checks what no run may break (:func:`check_run`): no
+pair overlaps, nobody outside a boundary, nothing NaN, an event calendar
+consistent with its candidates, counters that add up, the energy ledger
+closing on the mechanical energy (kinetic + potential), and, in an elastic
+periodic box without gravity, momentum and energy conserved.  A soak of this
+kind found the missed collision fixed in engine ``0.1.0+loop10`` (see
+``docs/theory.rst``, "The promotion rule").
+
+Use it from a property test, ``scene = random_scene(np.random.default_rng(seed))``
+with ``seed`` drawn by hypothesis, or from ``python benchmarks/soak.py random``.
+Every scene is a function of its generator's state alone, so a failing seed
+reproduces.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import attrs
+import numpy as np
+
+from .errors import CollapseError, ValidationError
+from .scene import (
+    Box, RandomInitial, Restitution, SawtoothDrive, Scene, SinusoidalDrive, Species, Stabilisers,
+    StaticBase, paper_scene,
+)
+
+__all__ = ["KINDS", "random_scene", "check_run", "SoakResult", "soak_one"]
+
+#: The kinds of scene :func:`random_scene` draws from.
+KINDS = ("bed", "box", "vibrated_box")
+
+
+def _species(rng: np.random.Generator, n: int, d1: float) -> tuple[Species, ...]:
+    """One or two species with ``n`` spheres in all (diameters d1 and 0.4-1 d1)."""
+    if n < 2 or rng.random() < 0.5:
+        return (Species("a", d1, n, mass=float(rng.uniform(0.5, 2.0))),)
+    n2 = int(rng.integers(1, n))
+    return (Species("a", d1, n - n2, mass=1.0),
+            Species("b", float(d1 * rng.uniform(0.4, 1.0)), n2, mass=float(rng.uniform(0.1, 3.0))))
+
+
+def _restitution(rng: np.random.Generator, n_species: int, low: float) -> Restitution:
+    def unit():
+        return float(1.0 if rng.random() < 0.25 else rng.uniform(low, 1.0))
+    pair = [[0.0] * n_species for _ in range(n_species)]
+    for i in range(n_species):
+        for j in range(i, n_species):
+            pair[i][j] = pair[j][i] = unit()
+    return Restitution(pair=pair, wall=[unit() for _ in range(n_species)],
+                       base=[unit() for _ in range(n_species)])
+
+
+def random_scene(rng: np.random.Generator, *, kind: str | None = None, max_particles: int = 3000
+                 ) -> Scene:
+    """A random valid scene of one of :data:`KINDS`, drawn from ``rng``.
+
+    * ``bed``: the paper's vibrated mixture (Sec. II) with random counts
+      (20-400 and 0-300, capped by ``max_particles``), size and mass
+      ratios, restitutions, drive (saw-tooth or sinusoidal), frequency and
+      gravity;
+    * ``box``: one or two species in a cube at packing fraction 0.05-0.55
+      (at most 0.4 with two species; diluted by 10 % steps where the
+      placement cannot fit them), each axis periodic or walled at random,
+      gravity along z (either sign) when z is walled;
+    * ``vibrated_box``: a bed in a box periodic in x and y on a static,
+      saw-tooth or sinusoidal base, under gravity.
+
+    Restitutions are 1 a quarter of the time, else uniform above a floor;
+    stabilisers are on with the paper's thresholds or, at times, off.
+    """
+    kind = kind if kind is not None else KINDS[int(rng.integers(len(KINDS)))]
+    if kind not in KINDS:
+        raise ValueError(f"kind = {kind!r} is invalid: must be one of {KINDS}")
+    cap = max(2, int(max_particles))
+    seed = int(rng.integers(1 << 62))
+    if kind == "bed":
+        n1 = int(rng.integers(20, 401))
+        n2 = int(rng.integers(0, 301))
+        if n1 + n2 > cap:
+            n1, n2 = max(1, cap * n1 // (n1 + n2)), cap * n2 // (n1 + n2)
+        scene = paper_scene(n1=n1, n2=n2, size_ratio=float(rng.uniform(0.4, 1.0)),
+                            mass_ratio=float(rng.uniform(0.1, 3.0)), c=float(rng.uniform(0.5, 1.0)),
+                            c_wall=float(rng.uniform(0.3, 1.0)), c_base=float(rng.uniform(0.3, 1.0)),
+                            drive=str(rng.choice(["sawtooth", "sinusoidal"])),
+                            frequency=float(rng.uniform(20.0, 80.0)), g=float(rng.choice([9.81, 1.0])),
+                            seed=seed)
+        if rng.random() < 0.25:
+            scene = attrs.evolve(scene, stabilisers=Stabilisers(None, None))
+        return scene
+    if kind == "box":
+        n = int(rng.integers(50, min(3000, cap) + 1)) if cap >= 50 else cap
+        periodic = tuple(bool(p) for p in rng.integers(0, 2, 3))
+        species = _species(rng, n, 1.0)
+        eta = float(rng.uniform(0.05, 0.55 if len(species) == 1 else 0.4))
+        gz = 0.0 if periodic[2] or rng.random() < 0.5 else float(rng.choice([-1.0, 1.0]))
+        restitution = _restitution(rng, len(species), 0.7)
+        solid = sum(s.count * math.pi / 6 * s.diameter ** 3 for s in species)
+        while True:
+            # a lattice of the largest diameter, walls and few spheres can
+            # refuse a packing that random placement refuses too: dilute
+            L = (solid / eta) ** (1 / 3)
+            try:
+                scene = Scene(species=species, restitution=restitution,
+                              container=Box((L, L, L), periodic=periodic), gravity=(0.0, 0.0, gz),
+                              initial=RandomInitial(seed=seed, speed=1.0))
+                if scene.placement() != "lattice" or scene._lattice_fits():
+                    return scene
+            except ValidationError as e:
+                if e.field != "initial.placement":
+                    raise
+            if eta < 0.01:
+                raise RuntimeError(f"no packing fits {species!r} in a box with periodic axes {periodic}")
+            eta *= 0.9
+    # vibrated_box
+    n = int(rng.integers(20, min(1500, cap) + 1)) if cap >= 20 else cap
+    species = _species(rng, n, 5e-3)
+    side = float(5e-3 * rng.uniform(6.0, 20.0))
+    height = max(6 * side, sum(s.count * s.diameter ** 3 for s in species) / side ** 2 * 4)
+    amplitude = float(rng.uniform(2e-4, 2e-3))
+    frequency = float(rng.uniform(20.0, 80.0))
+    base = [StaticBase(), SawtoothDrive(amplitude, frequency, float(rng.uniform(0, 1))),
+            SinusoidalDrive(amplitude, frequency, float(rng.uniform(0, 1)))][int(rng.integers(3))]
+    stab = Stabilisers() if rng.random() < 0.75 else Stabilisers(None, None)
+    return Scene(species=species, restitution=_restitution(rng, len(species), 0.5),
+                 container=Box((side, side, height), periodic=(True, True, False)),
+                 gravity=(0.0, 0.0, -9.81), base=base, stabilisers=stab,
+                 initial=RandomInitial(seed=seed, speed=0.3))
+
+
+def _elastic_pairs(scene: Scene) -> bool:
+    """Whether every pair impact is elastic (constant restitution 1)."""
+    return scene.rule is None and all(c == 1.0 for row in scene.restitution.pair for c in row)
+
+
+def check_run(sim, energy0: float, momentum0: np.ndarray | None = None, *,
+              tolerance: float = 1e-9) -> None:
+    """Raise AssertionError if ``sim`` broke an invariant since it started.
+
+    ``energy0``: its mechanical energy (kinetic + potential) at the start;
+    ``momentum0``: its total momentum then, checked (with the energy, to
+    ``tolerance`` of the scale) only in an elastic, fully periodic box
+    without gravity, where both are conserved.
+    """
+    sim.check(tolerance)
+    c = sim.counters
+    if c["collisions"] != c["pair"] + c["wall"] + c["base"]:
+        raise AssertionError(f"collision counters do not add up: {c}")
+    led = sim.ledger
+    energy = sim.kinetic_energy() + sim.potential_energy()
+    turnover = float(np.abs(led.energy).sum())
+    scale = turnover + abs(energy0) + abs(energy)
+    if abs(energy - energy0 - led.net()) > tolerance * scale:
+        raise AssertionError(f"the ledger does not close: the mechanical energy changed by "
+                             f"{energy - energy0!r} J, the ledger booked {led.net()!r} J")
+    scene = sim.scene
+    if (momentum0 is not None and isinstance(scene.container, Box) and all(scene.container.periodic)
+            and not np.any(sim.gravity) and _elastic_pairs(scene)):
+        m = sim.masses[:, None]
+        p = (m * sim.velocities).sum(axis=0)
+        pscale = float((m * np.abs(sim.velocities)).sum())
+        if np.any(np.abs(p - momentum0) > tolerance * pscale):
+            raise AssertionError(f"momentum not conserved: {momentum0.tolist()} became {p.tolist()}")
+        if abs(energy - energy0) > tolerance * abs(energy0):
+            raise AssertionError(f"energy not conserved: {energy0!r} J became {energy!r} J")
+
+
+@attrs.frozen
+class SoakResult:
+    """What one soaked scene did: ``outcome`` is "ok", "collapse" (a
+    reported inelastic collapse, the engine's documented refusal) or "refused"
+    (the scene could not be built, e.g. no room for its spheres)."""
+
+    kind: str
+    n_particles: int
+    events: int
+    outcome: str
+    message: str = ""
+
+
+def soak_one(rng: np.random.Generator, *, events: tuple[int, int] = (50_000, 400_000),
+             max_particles: int = 3000, chunks: int = 4) -> SoakResult:
+    """Draw a scene from ``rng``, run it for a random number of events (in
+    ``chunks`` pieces, checking :func:`check_run` and that time never goes
+    back after each) and return what happened; a broken invariant raises
+    AssertionError naming the scene."""
+    from .simulation import Simulation
+
+    kind = KINDS[int(rng.integers(len(KINDS)))]
+    scene = random_scene(rng, kind=kind, max_particles=max_particles)
+    total = int(rng.integers(events[0], events[1] + 1))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sim = Simulation(scene)
+    except ValidationError as e:
+        return SoakResult(kind, scene.n_particles, 0, "refused", str(e).splitlines()[0])
+    m = sim.masses[:, None]
+    e0 = sim.kinetic_energy() + sim.potential_energy()
+    p0 = (m * sim.velocities).sum(axis=0)
+    last = sim.time
+    done = 0
+    for k in range(chunks):
+        step = total // chunks + (total % chunks if k == chunks - 1 else 0)
+        try:
+            sim.run(events=step)
+        except CollapseError as e:
+            return SoakResult(kind, scene.n_particles, done, "collapse", str(e).splitlines()[0])
+        done += step
+        try:
+            if sim.time < last:
+                raise AssertionError(f"time went back from {last!r} to {sim.time!r}")
+            last = sim.time
+            check_run(sim, e0, p0)
+        except AssertionError as e:
+            raise AssertionError(f"{kind} scene broke an invariant after {done} events: {e}\n"
+                                 f"scene: {scene!r}") from None
+    return SoakResult(kind, scene.n_particles, done, "ok")
