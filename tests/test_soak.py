@@ -22,13 +22,13 @@ seeds = st.integers(0, 2 ** 63 - 1)
 
 
 @pytest.mark.slow
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=seeds)
 def test_random_scenes_keep_every_invariant(seed):
-    result = soak_one(np.random.default_rng(seed), events=(2_000, 20_000), max_particles=300)
+    result = soak_one(np.random.default_rng(seed), events=(10_000, 100_000), max_particles=1000)
     assert result.outcome in ("ok", "collapse", "refused")
     if result.outcome == "ok":
-        assert result.events >= 2_000
+        assert result.events >= 10_000
 
 
 @settings(max_examples=20, deadline=None)
