@@ -55,6 +55,27 @@ def _restitution(rng: np.random.Generator, n_species: int, low: float) -> Restit
                        base=[unit() for _ in range(n_species)])
 
 
+def _rule(rng: np.random.Generator, r: Restitution):
+    """None (constant restitution) 70 % of the time, else a velocity-dependent
+    law matching ``r`` (raised to at least 0.6) at 0.5 m/s, the TC model or a
+    restitution threshold."""
+    from .rules import ConstantRestitution, ElasticBelow, TCModel, ViscoelasticRestitution
+
+    u = rng.random()
+    if u < 0.7:
+        return None
+    def lift(cs):      # the second-order form reaches down to c = 0.583 only
+        return [max(c, 0.6) for c in cs]
+    visco = ViscoelasticRestitution.matching([lift(row) for row in r.pair], lift(r.wall),
+                                             lift(r.base), 0.5)
+    if u < 0.8:
+        return visco
+    inner = visco if rng.random() < 0.5 else ConstantRestitution(r.pair, r.wall, r.base)
+    if u < 0.9:
+        return TCModel(inner, float(10 ** rng.uniform(-7, -4)))
+    return ElasticBelow(inner, float(10 ** rng.uniform(-4, -1)))
+
+
 def random_scene(rng: np.random.Generator, *, kind: str | None = None, max_particles: int = 3000
                  ) -> Scene:
     """A random valid scene of one of :data:`KINDS`, drawn from ``rng``.
@@ -71,11 +92,20 @@ def random_scene(rng: np.random.Generator, *, kind: str | None = None, max_parti
       saw-tooth or sinusoidal base, under gravity.
 
     Restitutions are 1 a quarter of the time, else uniform above a floor;
-    stabilisers are on with the paper's thresholds or, at times, off.
+    stabilisers are on with the paper's thresholds or, at times, off.  Three
+    scenes in ten carry a collision law: the viscoelastic one matching the
+    restitutions (at least 0.6) at 0.5 m/s, or the TC model or a restitution threshold
+    around it or the constant law.
     """
     kind = kind if kind is not None else KINDS[int(rng.integers(len(KINDS)))]
     if kind not in KINDS:
         raise ValueError(f"kind = {kind!r} is invalid: must be one of {KINDS}")
+    scene = _random_scene(rng, kind, max_particles)
+    rule = _rule(rng, scene.restitution)
+    return scene if rule is None else attrs.evolve(scene, rule=rule)
+
+
+def _random_scene(rng: np.random.Generator, kind: str, max_particles: int) -> Scene:
     cap = max(2, int(max_particles))
     seed = int(rng.integers(1 << 62))
     if kind == "bed":
