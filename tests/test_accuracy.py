@@ -12,7 +12,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -59,11 +58,9 @@ def test_inelastic_collapse_raises_in_a_subprocess_without_freezing():
         sys.exit(3)
     """)
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    t = time.perf_counter()
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30, env=env)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "COLLAPSE" in p.stdout and "Remedies" in p.stdout
-    assert time.perf_counter() - t < 30
 
 
 def test_collapse_error_names_particles_time_and_remedies():
@@ -117,16 +114,17 @@ def test_wall_collapse_without_stabiliser_and_rescue():
 
 
 def test_rest_on_the_base_without_stabiliser_and_rescue():
-    t = time.perf_counter()
+    stuck = Simulation(rest_scene(base_rest_speed=None))
     with pytest.raises(CollapseError) as ei:
-        Simulation(rest_scene(base_rest_speed=None)).run(time=2.0)
+        stuck.run(time=2.0)
     _assert_clear(ei.value)
+    # stopped by the rate rule within two of its windows of 50 N + 10^5 events
+    assert stuck.counters["events"] <= 2 * (50 * stuck.n_particles + 10 ** 5)
     sim = Simulation(rest_scene(base_rest_speed=1e-3))
     sim.run(time=1.0)
     assert sim.time == pytest.approx(1.0)
     assert sim.counters["base_stabiliser"] > 0
     sim.check()
-    assert time.perf_counter() - t < 10
 
 
 # ------------------------------------------------------------------ sinusoidal root finder

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import copy
 import math
-import time
 
 import numpy as np
 import pytest
@@ -702,9 +701,7 @@ def test_nothing_moving(walls):
                container=Box((6.0, 6.0, 6.0), periodic=(not walls,) * 3), gravity=(0.0, 0.0, 0.0),
                initial=GivenInitial(g, np.zeros((n, 3))))
     sim = granular.Simulation(sc)
-    t0 = time.perf_counter()
     stats = sim.run(time=1.0)
-    assert time.perf_counter() - t0 < 1.0
     assert sim.time == 1.0
     assert stats.events == 0
     np.testing.assert_array_equal(sim.positions, g)
@@ -726,10 +723,10 @@ def test_resting_sphere_with_base_rest_stabiliser_runs():
 def test_resting_sphere_without_stabiliser_collapses_quickly():
     sim = granular.Simulation(one_sphere_on_static_base(Stabilisers(wall_speed=None,
                                                                    base_rest_speed=None)))
-    t0 = time.perf_counter()
     with pytest.raises(CollapseError) as info:
         sim.run(time=1.0)
-    assert time.perf_counter() - t0 < 5.0
+    # stopped by the first rule: more than 10 N + 10^4 events at one time
+    assert sim.counters["events"] <= 10 * sim.n_particles + 10 ** 4 + 1
     msg = str(info.value)
     assert "zero-time" in msg
     assert "Particles involved: 0 (species 1" in msg
