@@ -23,7 +23,7 @@ import granular
 from granular.errors import CollapseError, ValidationError
 from granular.ledger import BASE, BASE_STABILISER, PAIR, WALL, WALL_STABILISER
 from granular.scene import (
-    Box, GivenInitial, RandomInitial, Restitution, Scene, SinusoidalDrive, Species, Stabilisers,
+    Box, GivenInitial, RandomInitial, Restitution, Scene, Species, Stabilisers,
     StaticBase, paper_scene,
 )
 
