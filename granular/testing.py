@@ -5,7 +5,8 @@ number of events and checks what no run may break (:func:`check_run`): no
 pair overlaps, nobody outside a boundary, nothing NaN, an event calendar
 consistent with its candidates, counters that add up, the energy ledger
 closing on the mechanical energy (kinetic + potential), and, in an elastic
-periodic box without gravity, momentum and energy conserved.  A soak of this
+periodic box without gravity, momentum and energy conserved; and that a run
+restored from a saved state continues to the bit (:func:`assert_same_run`).  A soak of this
 kind found the missed collision fixed in engine ``0.1.0+loop10`` (see
 ``docs/theory.rst``, "The promotion rule").
 
@@ -17,6 +18,7 @@ reproduces.
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 
@@ -29,7 +31,7 @@ from .scene import (
     StaticBase, paper_scene,
 )
 
-__all__ = ["KINDS", "random_scene", "check_run", "SoakResult", "soak_one"]
+__all__ = ["KINDS", "random_scene", "check_run", "assert_same_run", "SoakResult", "soak_one"]
 
 #: The kinds of scene :func:`random_scene` draws from.
 KINDS = ("bed", "box", "vibrated_box")
@@ -199,6 +201,28 @@ def check_run(sim, energy0: float, momentum0: np.ndarray | None = None, *,
             raise AssertionError(f"energy not conserved: {energy0!r} J became {energy!r} J")
 
 
+_TIMING = ("wall_seconds", "events_per_s", "collisions_per_s")
+
+
+def assert_same_run(a, b) -> None:
+    """Raise AssertionError unless simulations ``a`` and ``b`` are in the same
+    state to the bit: positions, velocities, time, event counters, ledger."""
+    for name in ("positions", "velocities"):
+        x, y = getattr(a, name), getattr(b, name)
+        if not np.array_equal(x, y):
+            k = int(np.argmax(np.any(x != y, axis=1)))
+            raise AssertionError(f"{name} differ first at particle {k}: {x[k].tolist()} and {y[k].tolist()}")
+    if a.time != b.time:
+        raise AssertionError(f"times differ: {a.time!r} and {b.time!r}")
+    ca = {k: v for k, v in a.counters.items() if k not in _TIMING}
+    cb = {k: v for k, v in b.counters.items() if k not in _TIMING}
+    if ca != cb:
+        raise AssertionError(f"counters differ: {ca} and {cb}")
+    if not (np.array_equal(a.ledger.count, b.ledger.count)
+            and np.array_equal(a.ledger.energy, b.ledger.energy)):
+        raise AssertionError("ledgers differ")
+
+
 @attrs.frozen
 class SoakResult:
     """What one soaked scene did: ``outcome`` is "ok", "collapse" (a
@@ -213,11 +237,14 @@ class SoakResult:
 
 
 def soak_one(rng: np.random.Generator, *, events: tuple[int, int] = (50_000, 400_000),
-             max_particles: int = 3000, chunks: int = 4) -> SoakResult:
+             max_particles: int = 3000, chunks: int = 4, restart: bool = True) -> SoakResult:
     """Draw a scene from ``rng``, run it for a random number of events (in
     ``chunks`` pieces, checking :func:`check_run` and that time never goes
     back after each) and return what happened; a broken invariant raises
-    AssertionError naming the scene."""
+    AssertionError naming the scene.  With ``restart``, the state before the
+    last piece is saved (``get_state``), restored into a new simulation and
+    run for the same piece, which must end in the same state to the bit
+    (:func:`assert_same_run`)."""
     from .simulation import Simulation
 
     kind = KINDS[int(rng.integers(len(KINDS)))]
@@ -234,8 +261,11 @@ def soak_one(rng: np.random.Generator, *, events: tuple[int, int] = (50_000, 400
     p0 = (m * sim.velocities).sum(axis=0)
     last = sim.time
     done = 0
+    state = None
     for k in range(chunks):
         step = total // chunks + (total % chunks if k == chunks - 1 else 0)
+        if restart and k == chunks - 1:
+            state = copy.deepcopy(sim.get_state())
         try:
             sim.run(events=step)
         except CollapseError as e:
@@ -246,6 +276,12 @@ def soak_one(rng: np.random.Generator, *, events: tuple[int, int] = (50_000, 400
                 raise AssertionError(f"time went back from {last!r} to {sim.time!r}")
             last = sim.time
             check_run(sim, e0, p0)
+            if state is not None:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    twin = Simulation.from_state(scene, state)
+                twin.run(events=step)
+                assert_same_run(sim, twin)
         except AssertionError as e:
             raise AssertionError(f"{kind} scene broke an invariant after {done} events: {e}\n"
                                  f"scene: {scene!r}") from None

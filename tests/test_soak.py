@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import granular
-from granular.testing import KINDS, check_run, random_scene, soak_one
+from granular.testing import KINDS, assert_same_run, check_run, random_scene, soak_one
 
 seeds = st.integers(0, 2 ** 63 - 1)
 
@@ -81,3 +81,14 @@ def test_check_run_sees_momentum_lost_in_an_elastic_periodic_box():
     check_run(sim, e0, p0)
     with pytest.raises(AssertionError, match="momentum"):
         check_run(sim, e0, p0 + 1.0)
+
+
+def test_assert_same_run_sees_a_difference():
+    scene = random_scene(np.random.default_rng(4), kind="box", max_particles=100)
+    a, b = granular.Simulation(scene), granular.Simulation(scene)
+    a.run(events=1_000)
+    b.run(events=1_000)
+    assert_same_run(a, b)
+    b.run(events=1)
+    with pytest.raises(AssertionError, match="differ"):
+        assert_same_run(a, b)
