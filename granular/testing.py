@@ -135,7 +135,7 @@ def _random_scene(rng: np.random.Generator, kind: str, max_particles: int) -> Sc
         while True:
             # a lattice of the largest diameter, walls and few spheres can
             # refuse a packing that random placement refuses too: dilute
-            L = (solid / eta) ** (1 / 3)
+            L = max((solid / eta) ** (1 / 3), 3.5)    # 3 cells of the largest diameter, 1
             try:
                 scene = Scene(species=species, restitution=restitution,
                               container=Box((L, L, L), periodic=periodic), gravity=(0.0, 0.0, gz),
