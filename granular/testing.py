@@ -7,8 +7,9 @@ consistent with its candidates, counters that add up, the energy ledger
 closing on the mechanical energy (kinetic + potential), and, in an elastic
 periodic box without gravity, momentum and energy conserved; and that a run
 restored from a saved state continues to the bit (:func:`assert_same_run`).  A soak of this
-kind found the missed collision fixed in engine ``0.1.0+loop10`` (see
-``docs/theory.rst``, "The promotion rule").
+kind found the missed collision fixed in engine ``0.1.0+loop10`` and, with
+its touching lattices, the null impacts of ``0.1.0+loop11`` (see
+``docs/theory.rst``).
 
 Use it from a property test, ``scene = random_scene(np.random.default_rng(seed))``
 with ``seed`` drawn by hypothesis, or from ``python benchmarks/soak.py random``.
@@ -27,14 +28,14 @@ import numpy as np
 
 from .errors import CollapseError, ValidationError
 from .scene import (
-    Box, RandomInitial, Restitution, SawtoothDrive, Scene, SinusoidalDrive, Species, Stabilisers,
+    Box, GivenInitial, RandomInitial, Restitution, SawtoothDrive, Scene, SinusoidalDrive, Species, Stabilisers,
     StaticBase, paper_scene,
 )
 
 __all__ = ["KINDS", "random_scene", "check_run", "assert_same_run", "SoakResult", "soak_one"]
 
 #: The kinds of scene :func:`random_scene` draws from.
-KINDS = ("bed", "box", "vibrated_box")
+KINDS = ("bed", "box", "vibrated_box", "touching")
 
 
 def _species(rng: np.random.Generator, n: int, d1: float) -> tuple[Species, ...]:
@@ -91,7 +92,15 @@ def random_scene(rng: np.random.Generator, *, kind: str | None = None, max_parti
       placement cannot fit them), each axis periodic or walled at random,
       gravity along z (either sign) when z is walled;
     * ``vibrated_box``: a bed in a box periodic in x and y on a static,
-      saw-tooth or sinusoidal base, under gravity.
+      saw-tooth or sinusoidal base, under gravity;
+    * ``touching``: unit spheres on a simple cubic lattice of spacing exactly
+      1, 3-8 a row, in a box half a diameter longer than a row along each
+      axis (periodic or walled at random): every sphere touches its
+      neighbours in its rows at t = 0, and the first of a row its wall;
+      random velocities, a random share of them zero, no gravity.  (With no
+      gap, a row closed by walls or by its periodic image is rigid, which
+      event-driven dynamics cannot move: its collisions follow each other at
+      zero time until the run stops with a CollapseError.)
 
     Restitutions are 1 a quarter of the time, else uniform above a floor;
     stabilisers are on with the paper's thresholds or, at times, off.  Three
@@ -148,6 +157,19 @@ def _random_scene(rng: np.random.Generator, kind: str, max_particles: int) -> Sc
             if eta < 0.01:
                 raise RuntimeError(f"no packing fits {species!r} in a box with periodic axes {periodic}")
             eta *= 0.9
+    if kind == "touching":
+        m = [int(rng.integers(3, 9)) for _ in range(3)]
+        while m[0] * m[1] * m[2] > cap and max(m) > 1:
+            m[int(np.argmax(m))] -= 1
+        periodic = tuple(bool(p) and k >= 3 for p, k in zip(rng.integers(0, 2, 3), m))
+        grid = np.stack(np.meshgrid(*[np.arange(k) for k in m], indexing="ij"), -1).reshape(-1, 3) + 0.5
+        n = len(grid)
+        vel = rng.normal(0.0, 1.0, (n, 3))
+        vel[rng.random(n) < rng.uniform(0.0, 1.0)] = 0.0
+        return Scene(species=(Species("a", 1.0, n, mass=1.0),),
+                     restitution=_restitution(rng, 1, 0.7),
+                     container=Box(tuple(k + 0.5 for k in m), periodic=periodic), gravity=(0.0, 0.0, 0.0),
+                     initial=GivenInitial(grid.astype(float), vel))
     # vibrated_box
     n = int(rng.integers(20, min(1500, cap) + 1)) if cap >= 20 else cap
     species = _species(rng, n, 5e-3)

@@ -209,6 +209,29 @@ cdef enum:
 cdef enum:
     PJ_UNKNOWN = -2
 
+# A touching pair (bk = dr . dv < 0, |dr| = sig) that
+# approaches more slowly than GRAZE_EPS of the sum s of its six velocity
+# components' magnitudes (-bk <= GRAZE_EPS sig s; s >= |v|_max) is a graze
+# within rounding.  An impact that slow changes no velocity (below half an
+# ulp), so the pair would be predicted at T again and again: a soak met one,
+# elastic, that stopped its run as a collapse.  After a real impact the rest
+# of the approach is rounding, a few ulps of |v|_max, below the threshold.
+# Ignoring it lets the two overlap by at most about GRAZE_EPS s times the
+# time to their next event before their tangential motion parts them.
+cdef double GRAZE_EPS = 8.0 * 2.220446049250313e-16
+
+# inelastic collapse, as it happens: an inelastic pair impact (c < 1) whose
+# normal speed u is below 2^-40 (9.1e-13) of the partners' speeds, u^2 <
+# COLLAPSE_EPS2 (|v_i|^2 + |v_j|^2).  Only a cluster whose relative
+# velocities an endless sequence of inelastic impacts has worn down gets
+# there (a random impact that slow has a chance of about 1e-24); left to run,
+# the sequence would reach rounding (GRAZE_EPS, 500 times lower) and the
+# cluster would stick.  The run stops with a CollapseError instead, after the
+# impact.  (A finite sequence can wear an approach down that far too, just
+# above the critical restitution: three spheres in a line at c = 0.075,
+# 4 % above 7 - 4 sqrt 3, end theirs at 4e-10 of their speeds.)
+cdef double COLLAPSE_EPS2 = 2.0 ** -80
+
 # event types
 cdef enum:
     EV_PAIR = 0
@@ -220,11 +243,13 @@ cdef enum:
     ST_OK = 0
     ST_ZERO_TIME = 1
     ST_RATE = 2
+    ST_INELASTIC = 3
     RING_SIZE = 256
 
 STATUS_OK = ST_OK
 STATUS_ZERO_TIME = ST_ZERO_TIME
 STATUS_RATE = ST_RATE
+STATUS_INELASTIC = ST_INELASTIC
 RING = RING_SIZE
 
 
@@ -1713,7 +1738,15 @@ cdef class Engine:
             bk = B[q]
             ck = C[q]
             if ck <= 0.0:
-                tc = T                 # touching or overlapping by rounding, approaching
+                # touching or overlapping by rounding, approaching: now, unless
+                # the approach is below the velocities' rounding (a graze)
+                b = &P[j]
+                dt = T - b.t
+                tc = T
+                if expect(-bk <= GRAZE_EPS * (ar + rtab[b.rc]) * (
+                        fabs(avx) + fabs(avy) + fabs(avz) + fabs(b.v[0] + gx * dt)
+                        + fabs(b.v[1] + gy * dt) + fabs(b.v[2] + gz * dt)), 0):
+                    tc = INFINITY      # a graze within rounding (GRAZE_EPS, above)
             else:
                 if ck >= -2.0 * bk * (tb2 - T):
                     continue           # certainly not among the two earliest
@@ -1842,7 +1875,7 @@ cdef class Engine:
         cdef Particle* b = &self.P[j]
         cdef double n[3]
         cdef double d = 0.0, u = 0.0, c, mi, mj, fi, fj, e0i, e0j, e1i, e1j
-        cdef int k, si, sj, gi = -1, gj = -1
+        cdef int k, si, sj, gi = -1, gj = -1, status = ST_OK
         self._advance(i, T)
         self._advance(j, T)
         for k in range(3):
@@ -1867,6 +1900,8 @@ cdef class Engine:
                 mj = self.m[j]
             e0i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
             e0j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
+            if expect(u * u < COLLAPSE_EPS2 * (e0i + e0j), 0) and c < 1.0:
+                status = ST_INELASTIC          # (the impact is still made)
             fi = mj / (mi + mj) * (1.0 + c) * u      # Eq. (1a)
             fj = mi / (mi + mj) * (1.0 + c) * u      # Eq. (1b)
             for k in range(3):
@@ -1898,7 +1933,7 @@ cdef class Engine:
             self._predict_gathered(j, self.LJ, gj)
         else:
             self._predict_full(j)
-        return 0
+        return status
 
     cdef int _collide_boundary(self, int i, int kb, double T) except -1:
         cdef Particle* q = &self.P[i]
@@ -2107,7 +2142,7 @@ cdef class Engine:
                     # candidates now, so that their loads overlap the first's
                     self._prefetch_candidates(j)
                     self.pf_b = j
-                self._collide_pair(i, j, T)
+                return self._collide_pair(i, j, T)
         elif self.E[i].bt <= self.E[i].ct:
             if self.E[i].bre:
                 self.n_recheck += 1

@@ -72,9 +72,46 @@ def test_collapse_error_names_particles_time_and_remedies():
     assert all(0 <= p < 500 for p in ei.value.particles)
 
 
+def _three_in_a_line(c, gap2):
+    """Three unit spheres on a line along x (gaps 0.5 and ``gap2``), the outer
+    two closing on the resting middle one at 1 m/s, all three drifting along
+    y at 1 m/s (so that their relative velocities can fall far below their
+    speeds); constant restitution c, no stabilisers."""
+    from granular.scene import Box, GivenInitial, Restitution, Scene, Species
+    pos = np.array([[3.0, 5.0, 5.0], [4.5, 5.0, 5.0], [5.5 + gap2, 5.0, 5.0]])
+    vel = np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 1.0, 0.0]])
+    return Simulation(Scene(species=(Species("a", 1.0, 3, mass=1.0),),
+                            restitution=Restitution.uniform(1, c, 1.0, 1.0),
+                            container=Box((12.0, 1000.0, 10.0), periodic=(False, True, False)),
+                            gravity=(0.0, 0.0, 0.0), initial=GivenInitial(pos, vel),
+                            stabilisers=Stabilisers(None, None)))
+
+
+@pytest.mark.parametrize("gap2", [0.6, 0.9, 1.5])
+def test_three_spheres_in_a_line_collapse_below_the_critical_restitution(gap2):
+    """Three equal spheres in one dimension collapse (infinitely many impacts
+    in a finite time) only for c < 7 - 4 sqrt(3) = 0.0718 (McNamara & Young,
+    Phys. Fluids A 4, 496 (1992)): below it the engine stops with a
+    CollapseError once an impact's normal speed has worn down to 1e-12 of
+    the spheres' speeds; above it the sequence is finite (3-6 impacts at
+    0.1 and 0.3; at 0.075, just above, 16-17 impacts leave relative speeds
+    of 1e-10 m/s), and 1000 s pass without a collapse."""
+    for c in (0.03, 0.05, 0.07):
+        sim = _three_in_a_line(c, gap2)
+        with pytest.raises(CollapseError, match="inelastic impact at a normal speed") as ei:
+            sim.run(time=3.0)
+        _assert_clear(ei.value)
+        assert sim.counters["pair"] < 100
+    for c in (0.075, 0.1, 0.3):
+        sim = _three_in_a_line(c, gap2)
+        sim.run(time=1000.0)
+        assert sim.time == 1000.0 and sim.counters["pair"] < 100
+        sim.check()
+
+
 @pytest.mark.parametrize("method,param", [("tc", 1e-4), ("elastic_below", 1e-3)])
 def test_tc_and_elastic_below_rescue_the_collapsing_gas(method, param):
-    # (seed 6: without a remedy this gas collapses after about 130 collisions
+    # (seed 6: without a remedy this gas collapses after about 70 collisions
     # per particle; when it collapses is chaotic, so the budgets leave margin)
     o = run_stability(cooling_box(500, 0.3, 0.3, method, param, seed=6), collisions_per_particle=300,
                       chunks=5, max_wall_seconds=8)
