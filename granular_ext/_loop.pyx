@@ -209,24 +209,18 @@ cdef enum:
 cdef enum:
     PJ_UNKNOWN = -2
 
-# A touching pair (bk = dr . dv < 0, |dr| = sig) that
-# approaches more slowly than GRAZE_EPS of the sum s of its six velocity
-# components' magnitudes (-bk <= GRAZE_EPS sig s; s >= |v|_max) is a graze
-# within rounding.  An impact that slow changes no velocity (below half an
-# ulp), so the pair would be predicted at T again and again: a soak met one,
-# elastic, that stopped its run as a collapse.  After a real impact the rest
-# of the approach is rounding, a few ulps of |v|_max, below the threshold.
-# Ignoring it lets the two overlap by at most about GRAZE_EPS s times the
-# time to their next event before their tangential motion parts them.
-cdef double GRAZE_EPS = 8.0 * 2.220446049250313e-16
+# a pair whose approach is at the rounding of its velocities is made to
+# separate at this share of their speeds (_part): 8 machine epsilons, so that
+# the separation is a few ulps, more than the rounding of a prediction's b
+cdef double PART_EPS = 8.0 * 2.220446049250313e-16
 
 # inelastic collapse, as it happens: an inelastic pair impact (c < 1) whose
 # normal speed u is below 2^-40 (9.1e-13) of the partners' speeds, u^2 <
 # COLLAPSE_EPS2 (|v_i|^2 + |v_j|^2).  Only a cluster whose relative
 # velocities an endless sequence of inelastic impacts has worn down gets
 # there (a random impact that slow has a chance of about 1e-24); left to run,
-# the sequence would reach rounding (GRAZE_EPS, 500 times lower) and the
-# cluster would stick.  The run stops with a CollapseError instead, after the
+# the sequence would reach rounding (PART_EPS, 500 times lower), where its
+# pairs are parted.  The run stops with a CollapseError instead, after the
 # impact.  (A finite sequence can wear an approach down that far too, just
 # above the critical restitution: three spheres in a line at c = 0.075,
 # 4 % above 7 - 4 sqrt 3, end theirs at 4e-10 of their speeds.)
@@ -1738,15 +1732,7 @@ cdef class Engine:
             bk = B[q]
             ck = C[q]
             if ck <= 0.0:
-                # touching or overlapping by rounding, approaching: now, unless
-                # the approach is below the velocities' rounding (a graze)
-                b = &P[j]
-                dt = T - b.t
-                tc = T
-                if expect(-bk <= GRAZE_EPS * (ar + rtab[b.rc]) * (
-                        fabs(avx) + fabs(avy) + fabs(avz) + fabs(b.v[0] + gx * dt)
-                        + fabs(b.v[1] + gy * dt) + fabs(b.v[2] + gz * dt)), 0):
-                    tc = INFINITY      # a graze within rounding (GRAZE_EPS, above)
+                tc = T                 # touching or overlapping by rounding, approaching
             else:
                 if ck >= -2.0 * bk * (tb2 - T):
                     continue           # certainly not among the two earliest
@@ -1870,12 +1856,37 @@ cdef class Engine:
         self.lc[idx] += 1
 
     # ---------------------------------------------------------------- events
+    cdef void _part(self, Particle* a, Particle* b, const double* n, double mi, double mj,
+                    double e0) noexcept:
+        """Make a touching pair whose approach is at the rounding of its
+        velocities separate at PART_EPS sqrt(e0) (e0 = |v_a|^2 + |v_b|^2).
+
+        An impact that slow changes no velocity (it is below half an ulp) or
+        leaves an approach of a few ulps, so the pair would be predicted at
+        the same instant again and again (a random soak met one: an elastic
+        lattice stopped as a "collapse", a pair approaching at 1e-20 m/s
+        beside velocities of 1e-2 m/s).  The extra impulse, along the normal
+        and shared as the masses share an impact's, changes the energy by a
+        few ulps of it (booked) and the momentum by rounding."""
+        cdef double u = 0.0, need, fa, fb
+        cdef int k
+        for k in range(3):
+            u += (a.v[k] - b.v[k]) * n[k]
+        need = u + PART_EPS * sqrt(e0)
+        if need > 0.0:
+            fa = mj / (mi + mj) * need
+            fb = mi / (mi + mj) * need
+            for k in range(3):
+                a.v[k] -= fa * n[k]
+                b.v[k] += fb * n[k]
+
     cdef int _collide_pair(self, int i, int j, double T) except -1:
         cdef Particle* a = &self.P[i]
         cdef Particle* b = &self.P[j]
         cdef double n[3]
         cdef double d = 0.0, u = 0.0, c, mi, mj, fi, fj, e0i, e0j, e1i, e1j
         cdef int k, si, sj, gi = -1, gj = -1, status = ST_OK
+        cdef bint slow
         self._advance(i, T)
         self._advance(j, T)
         for k in range(3):
@@ -1900,13 +1911,16 @@ cdef class Engine:
                 mj = self.m[j]
             e0i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
             e0j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
-            if expect(u * u < COLLAPSE_EPS2 * (e0i + e0j), 0) and c < 1.0:
+            slow = u * u < COLLAPSE_EPS2 * (e0i + e0j)
+            if expect(slow, 0) and c < 1.0:
                 status = ST_INELASTIC          # (the impact is still made)
             fi = mj / (mi + mj) * (1.0 + c) * u      # Eq. (1a)
             fj = mi / (mi + mj) * (1.0 + c) * u      # Eq. (1b)
             for k in range(3):
                 a.v[k] -= fi * n[k]
                 b.v[k] += fj * n[k]
+            if expect(slow, 0):
+                self._part(a, b, n, mi, mj, e0i + e0j)
             e1i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
             e1j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
             self._book(KIND_PAIR, si, sj, 0.5 * mi * (e1i - e0i))
@@ -1914,6 +1928,18 @@ cdef class Engine:
             self.n_pair += 1
         else:
             self.n_graze += 1
+            e0i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
+            e0j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
+            if u * u < COLLAPSE_EPS2 * (e0i + e0j):
+                si = a.sp
+                sj = b.sp
+                mi = self.msp[si] if self.mass_by_species else self.m[i]
+                mj = self.msp[sj] if self.mass_by_species else self.m[j]
+                self._part(a, b, n, mi, mj, e0i + e0j)
+                e1i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
+                e1j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
+                self._book(KIND_PAIR, si, sj, 0.5 * mi * (e1i - e0i))
+                self._book(KIND_PAIR, sj, si, 0.5 * mj * (e1j - e0j))
         self.P[i].nc += 1
         self.P[j].nc += 1
         if self.P[i].nc == 0:

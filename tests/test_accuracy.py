@@ -94,7 +94,7 @@ def test_three_spheres_in_a_line_collapse_below_the_critical_restitution(gap2):
     Phys. Fluids A 4, 496 (1992)): below it the engine stops with a
     CollapseError once an impact's normal speed has worn down to 1e-12 of
     the spheres' speeds; above it the sequence is finite (3-6 impacts at
-    0.1 and 0.3; at 0.075, just above, 16-17 impacts leave relative speeds
+    0.1 and 0.3; at 0.075, just above, 17 impacts leave relative speeds
     of 1e-10 m/s), and 1000 s pass without a collapse."""
     for c in (0.03, 0.05, 0.07):
         sim = _three_in_a_line(c, gap2)

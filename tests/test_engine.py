@@ -838,13 +838,13 @@ def test_very_slow_sphere_leaves_its_neighbour_list_on_time(speed):
     assert ct[1] == math.inf
 
 
-def test_a_touching_approach_below_rounding_is_a_graze():
+def test_a_touching_pair_approaching_below_rounding_is_parted():
     """A touching pair that approaches at 1e-20 m/s beside velocities of 1e-3
     and 1e-2 m/s: an impact that slow changes no velocity, so until engine
     0.1.0+loop11 the pair was predicted at once again and again, and an
     elastic lattice (a random soak's) stopped as a "collapse" while sphere 1
-    was closing on sphere 2 at 0.0117 m/s.  Now the pair is a graze and 1
-    hits 2."""
+    was closing on sphere 2 at 0.0117 m/s.  Now the impact parts the pair at
+    a few ulps of their speeds, and 1 hits 2."""
     # sphere 0 first: the calendar pops the lowest index of a tie, 0's event with 1
     pos = np.array([[1.5000000000026286, 1.5, 2.5], [1.5, 1.5, 1.5], [2.5 + 1e-9, 1.5, 1.5]])
     vel = np.array([[1.9047219923518107e-10, 0.0, 0.0010000000000307105],
@@ -853,12 +853,19 @@ def test_a_touching_approach_below_rounding_is_a_graze():
                container=Box((5.0, 5.0, 5.0), periodic=(False, False, False)), gravity=(0.0, 0.0, 0.0),
                initial=GivenInitial(pos, vel), stabilisers=Stabilisers(None, None))
     sim = granular.Simulation(sc)
+    sim.run(events=1)                  # the null impact, parted
+    assert sim.time == 0.0 and sim.counters["pair"] == 1
+    v = sim.velocities
+    n = (pos[0] - pos[1]) / np.linalg.norm(pos[0] - pos[1])
+    assert 0 < ((v[0] - v[1]) @ n) < 1e-16            # separating, by a few ulps
     sim.run(events=1)                  # 1 reaches 2 after 1e-9 m at 0.0117 m/s
-    assert sim.counters["pair"] == 1 and sim.time == pytest.approx(1e-9 / 0.01168336430080835)
+    assert sim.counters["pair"] == 2 and sim.time == pytest.approx(1e-9 / 0.01168336430080835)
     np.testing.assert_allclose(sim.velocities[2], [0.01168336430080835, 0.0, 0.0], atol=1e-12)
     sim.run(events=200)
     sim.check()
     assert sim.kinetic_energy() == pytest.approx(0.5 * (vel ** 2).sum(), rel=1e-14)
+    led = sim.ledger
+    assert abs(sim.kinetic_energy() - 0.5 * (vel ** 2).sum() - led.net()) < 1e-18
 
 
 def test_a_promoted_candidate_is_not_followed_by_a_guess():
