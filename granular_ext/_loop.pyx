@@ -1845,6 +1845,11 @@ cdef class Engine:
 
     # ---------------------------------------------------------------- ledger
     cdef inline void _book(self, int kind, int a, int b, double dE) noexcept:
+        self._book_energy(kind, a, b, dE)
+        self.lc[(kind * self.S + a) * self.S + b] += 1
+
+    cdef inline void _book_energy(self, int kind, int a, int b, double dE) noexcept:
+        """Add dE to the ledger (compensated), counting no impact."""
         cdef int idx = (kind * self.S + a) * self.S + b
         cdef double s = self.le[idx]
         cdef double t = s + dE
@@ -1853,7 +1858,6 @@ cdef class Engine:
         else:
             self.lec[idx] += (dE - t) + s
         self.le[idx] = t
-        self.lc[idx] += 1
 
     # ---------------------------------------------------------------- events
     cdef void _part(self, Particle* a, Particle* b, const double* n, double mi, double mj,
@@ -1938,8 +1942,9 @@ cdef class Engine:
                 self._part(a, b, n, mi, mj, e0i + e0j)
                 e1i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
                 e1j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
-                self._book(KIND_PAIR, si, sj, 0.5 * mi * (e1i - e0i))
-                self._book(KIND_PAIR, sj, si, 0.5 * mj * (e1j - e0j))
+                # (a graze is no impact: its few ulps of energy are booked uncounted)
+                self._book_energy(KIND_PAIR, si, sj, 0.5 * mi * (e1i - e0i))
+                self._book_energy(KIND_PAIR, sj, si, 0.5 * mj * (e1j - e0j))
         self.P[i].nc += 1
         self.P[j].nc += 1
         if self.P[i].nc == 0:
