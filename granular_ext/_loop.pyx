@@ -247,6 +247,17 @@ STATUS_INELASTIC = ST_INELASTIC
 RING = RING_SIZE
 
 
+cdef inline void _compensated_add(double* le, double* lec, int idx, double dE) noexcept nogil:
+    """le[idx] += dE, its rounding error kept in lec[idx] (Neumaier's sum)."""
+    cdef double s = le[idx]
+    cdef double t = s + dE
+    if fabs(s) >= fabs(dE):
+        lec[idx] += (s - t) + dE
+    else:
+        lec[idx] += (dE - t) + s
+    le[idx] = t
+
+
 def _cache_bytes(int level):
     """This machine's per-core cache of ``level`` (2: L2, 3: L3, shared) in
     bytes (Linux), else None."""
@@ -1845,19 +1856,13 @@ cdef class Engine:
 
     # ---------------------------------------------------------------- ledger
     cdef inline void _book(self, int kind, int a, int b, double dE) noexcept:
-        self._book_energy(kind, a, b, dE)
-        self.lc[(kind * self.S + a) * self.S + b] += 1
-
-    cdef inline void _book_energy(self, int kind, int a, int b, double dE) noexcept:
-        """Add dE to the ledger (compensated), counting no impact."""
         cdef int idx = (kind * self.S + a) * self.S + b
-        cdef double s = self.le[idx]
-        cdef double t = s + dE
-        if fabs(s) >= fabs(dE):
-            self.lec[idx] += (s - t) + dE
-        else:
-            self.lec[idx] += (dE - t) + s
-        self.le[idx] = t
+        _compensated_add(self.le, self.lec, idx, dE)
+        self.lc[idx] += 1
+
+    cdef void _book_energy(self, int kind, int a, int b, double dE) noexcept:
+        """Add dE to the ledger, counting no impact (a parted graze)."""
+        _compensated_add(self.le, self.lec, (kind * self.S + a) * self.S + b, dE)
 
     # ---------------------------------------------------------------- events
     cdef void _part(self, Particle* a, Particle* b, const double* n, double mi, double mj,
