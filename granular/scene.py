@@ -952,12 +952,16 @@ class Scene:
 
     def _lattice_fits(self) -> bool:
         """Whether an FCC lattice of spacing > largest diameter has a site per particle."""
-        rmax = 0.5 * self.max_diameter
-        lo, hi, rc = self._species_region(rmax)
-        periodic = (tuple(self.container.periodic) if isinstance(self.container, Box)
-                    else (False, False, False))
+        lo, hi, periodic, rc = self._lattice_region()
         found = _fcc_search(lo, hi, periodic, rc, self.n_particles, self.max_diameter)
         return found is not None and found[1] > self.max_diameter * (1 + 1e-9)
+
+    def _lattice_region(self):
+        """(lo, hi, periodic, disk radius or None) of the largest spheres' centres."""
+        lo, hi, rc = self._species_region(0.5 * self.max_diameter)
+        periodic = (tuple(self.container.periodic) if isinstance(self.container, Box)
+                    else (False, False, False))
+        return lo, hi, periodic, rc
 
     def _check_random(self) -> None:
         ini = self.initial
@@ -1144,10 +1148,7 @@ class Scene:
 
     def _place_lattice(self, rng: np.random.Generator) -> np.ndarray:
         """Jittered FCC lattice, nearest-neighbour spacing > largest diameter (vectorised)."""
-        rmax = 0.5 * self.max_diameter
-        lo, hi, rc = self._species_region(rmax)
-        periodic = (tuple(self.container.periodic) if isinstance(self.container, Box)
-                    else (False, False, False))
+        lo, hi, periodic, rc = self._lattice_region()
         sites = _fcc_sites(lo, hi, periodic, rc, self.n_particles, self.max_diameter, rng)
         if sites is None:
             raise ValidationError(

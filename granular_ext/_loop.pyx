@@ -218,7 +218,7 @@ cdef double PART_EPS = 8.0 * 2.220446049250313e-16
 # normal speed u is below 2^-40 (9.1e-13) of the partners' speeds, u^2 <
 # COLLAPSE_EPS2 (|v_i|^2 + |v_j|^2).  Only a cluster whose relative
 # velocities an endless sequence of inelastic impacts has worn down gets
-# there (a random impact that slow has a chance of about 1e-24); left to run,
+# there (a random impact that slow: about 1e-24, estimated, not measured); left to run,
 # the sequence would reach rounding (PART_EPS, 500 times lower), where its
 # pairs are parted.  The run stops with a CollapseError instead, after the
 # impact.  (A finite sequence can wear an approach down that far too, just
@@ -1907,20 +1907,20 @@ cdef class Engine:
         for k in range(3):
             n[k] /= d
             u += (a.v[k] - b.v[k]) * n[k]
+        si = a.sp
+        sj = b.sp
+        if self.mass_by_species:
+            mi = self.msp[si]
+            mj = self.msp[sj]
+        else:
+            mi = self.m[i]
+            mj = self.m[j]
+        e0i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
+        e0j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
+        slow = u * u < COLLAPSE_EPS2 * (e0i + e0j)
         if u > 0.0:
-            si = a.sp
-            sj = b.sp
             c = call_restitution(self.rule, self.rule_py, KIND_PAIR, self.perm[i], self.perm[j],
                                  si, sj, u, T)
-            if self.mass_by_species:
-                mi = self.msp[si]
-                mj = self.msp[sj]
-            else:
-                mi = self.m[i]
-                mj = self.m[j]
-            e0i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
-            e0j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
-            slow = u * u < COLLAPSE_EPS2 * (e0i + e0j)
             if expect(slow, 0) and c < 1.0:
                 status = ST_INELASTIC          # (the impact is still made)
             fi = mj / (mi + mj) * (1.0 + c) * u      # Eq. (1a)
@@ -1937,13 +1937,7 @@ cdef class Engine:
             self.n_pair += 1
         else:
             self.n_graze += 1
-            e0i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
-            e0j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
-            if u * u < COLLAPSE_EPS2 * (e0i + e0j):
-                si = a.sp
-                sj = b.sp
-                mi = self.msp[si] if self.mass_by_species else self.m[i]
-                mj = self.msp[sj] if self.mass_by_species else self.m[j]
+            if slow:
                 self._part(a, b, n, mi, mj, e0i + e0j)
                 e1i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
                 e1j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
