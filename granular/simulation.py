@@ -26,7 +26,7 @@ __all__ = ["Simulation", "RunStats", "ENGINE_VERSION"]
 
 #: version of the event loop's numerics: bump it whenever a change can alter
 #: trajectories, so that cached sweep results are recomputed
-ENGINE_VERSION = "0.1.0+loop11"
+ENGINE_VERSION = "0.1.0+loop12"
 #: events per call into the compiled loop: between calls Python handles
 #: signals (Ctrl-C, SIGTERM), progress callbacks and checkpoints
 CHUNK_EVENTS = 200_000
@@ -299,8 +299,9 @@ class Simulation:
         who = ", ".join(f"{p} (species {self.species[p] + 1}, {n} of the last 256 events)" for p, n in recent)
         what = {1: "a run of simultaneous zero-time events",
                 2: f"the event rate growing more than {eng.rate_factor:g}-fold",
-                3: "an inelastic impact at a normal speed below 1e-12 of the partners' speeds "
-                   "(their approach worn down by a sequence of inelastic impacts)"}[status]
+                3: "an inelastic impact at a normal speed below 1e-12 of the speeds involved "
+                   "(an approach worn down by a sequence of inelastic impacts, or a sphere sliding "
+                   "along a wall or riding a base with no stabiliser to lift it off)"}[status]
         raise CollapseError(
             f"simulation collapsed at t = {eng.t_now!r} s: {what} (inelastic collapse, a sphere "
             f"trapped against a boundary, or a row of touching spheres with no room to move). Particles involved: {who}. Remedies: enable or raise the "

@@ -1965,13 +1965,32 @@ cdef class Engine:
             self._predict_full(j)
         return status
 
+    cdef void _part_boundary(self, Particle* q, const double* n, const double* vw,
+                             double ew) noexcept:
+        """Make a sphere whose approach to a boundary is at the rounding of
+        its velocity (and the boundary's, ew = |v|^2 + |v_w|^2) leave it at
+        PART_EPS sqrt(ew), as _part does for a pair.  A sphere touching a
+        cylinder wall and moving along it (v . n at rounding) was otherwise
+        found touching again at once, again and again (a zero-time
+        "collapse" of an elastic wall); a flat wall or a static base stores
+        the normal component itself and never needs it."""
+        cdef double u = 0.0, need
+        cdef int k
+        for k in range(3):
+            u += (q.v[k] - vw[k]) * n[k]
+        need = u + PART_EPS * sqrt(ew)
+        if need > 0.0:
+            for k in range(3):
+                q.v[k] -= need * n[k]
+
     cdef int _collide_boundary(self, int i, int kb, double T) except -1:
         cdef Particle* q = &self.P[i]
         cdef Boundary b = <Boundary>self.bptr[kb]
         cdef double n[3]
         cdef double vw[3]
-        cdef double u = 0.0, c, e0, e1, e2, s, sep, mi
-        cdef int k, si = q.sp, kind = b.kind
+        cdef double u = 0.0, c, e0, e1, e2, ew, s, sep, mi
+        cdef int k, si = q.sp, kind = b.kind, status = ST_OK
+        cdef bint slow
         self._advance(i, T)
         if self.bpy[kb]:
             py_contact(b, T, q.p, q.v, self.rtab[q.rc], n, vw)
@@ -1981,6 +2000,8 @@ cdef class Engine:
             u += (q.v[k] - vw[k]) * n[k]
         mi = self.msp[si] if self.mass_by_species else self.m[i]
         e0 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
+        ew = e0 + vw[0] * vw[0] + vw[1] * vw[1] + vw[2] * vw[2]
+        slow = u * u < COLLAPSE_EPS2 * ew
         if kind == KIND_BASE and self.base_rest_speed > 0.0 and u < self.base_rest_speed:
             # stabiliser: the sphere moves with the base -> send it off the base
             # with the base's own speed relative to it (at least the threshold)
@@ -1994,8 +2015,15 @@ cdef class Engine:
             self.n_bstab += 1
         elif u > 0.0:
             c = call_restitution(self.rule, self.rule_py, kind, self.perm[i], -1, si, si, u, T)
+            if expect(slow, 0) and c < 1.0 and not (kind == KIND_WALL and self.wall_speed > 0.0):
+                # a wall or base collapse with no stabiliser to end it: a
+                # sphere sliding along an inelastic wall, or riding a base,
+                # at an approach worn down to rounding (the impact is made)
+                status = ST_INELASTIC
             for k in range(3):
                 q.v[k] -= (1.0 + c) * u * n[k]          # Eqs. (3), (4)
+            if expect(slow, 0):
+                self._part_boundary(q, n, vw, ew)
             e1 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
             self._book(kind, si, si, 0.5 * mi * (e1 - e0))
             if kind == KIND_WALL:
@@ -2015,11 +2043,15 @@ cdef class Engine:
                 self.n_base += 1
         else:
             self.n_graze += 1
+            if slow:
+                self._part_boundary(q, n, vw, ew)
+                e1 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
+                self._book_energy(kind, si, si, 0.5 * mi * (e1 - e0))   # (uncounted: no impact)
         self.P[i].nc += 1
         if self.P[i].nc == 0:
             self.nch[i] += 1
         self._predict_full(i)
-        return 0
+        return status
 
     cdef int _cross_cell(self, int i, double T) except -1:
         cdef AxisList* A[3]
@@ -2180,7 +2212,7 @@ cdef class Engine:
                 self._predict_boundaries(i)
                 self._schedule(i)
             else:
-                self._collide_boundary(i, self.E[i].bk, T)
+                return self._collide_boundary(i, self.E[i].bk, T)
         elif self.use_nl:
             self._rebuild(i, T)
         else:

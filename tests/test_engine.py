@@ -23,7 +23,7 @@ import granular
 from granular.errors import CollapseError, ValidationError
 from granular.ledger import BASE, BASE_STABILISER, PAIR, WALL, WALL_STABILISER
 from granular.scene import (
-    Box, GivenInitial, RandomInitial, Restitution, Scene, Species, Stabilisers,
+    Box, Cylinder, GivenInitial, RandomInitial, Restitution, Scene, Species, Stabilisers,
     StaticBase, paper_scene,
 )
 
@@ -866,6 +866,59 @@ def test_a_touching_pair_approaching_below_rounding_is_parted():
     assert sim.kinetic_energy() == pytest.approx(0.5 * (vel ** 2).sum(), rel=1e-14)
     led = sim.ledger
     assert abs(sim.kinetic_energy() - 0.5 * (vel ** 2).sum() - led.net()) < 1e-18
+
+
+def _sliding_on_the_wall(vr, c_wall, stabilisers):
+    """One sphere touching the cylinder wall at t = 0, moving along it at
+    0.7 m/s with a radial speed vr (outwards > 0)."""
+    R, r, th = 5.0, 0.5, 0.3
+    e = np.array([math.cos(th), math.sin(th), 0.0])
+    tangent = np.array([-e[1], e[0], 0.0])
+    pos = np.array([(R - r) * e + np.array([0.0, 0.0, 2.0])])
+    vel = np.array([0.7 * tangent + vr * e])
+    return Scene(species=(Species("a", 2 * r, 1, mass=1.0),),
+                 restitution=Restitution.uniform(1, 1.0, c_wall, 1.0),
+                 container=Cylinder(R), gravity=(0.0, 0.0, 0.0), base=StaticBase(),
+                 initial=GivenInitial(pos, vel), stabilisers=stabilisers), vel
+
+
+@pytest.mark.parametrize("vr", [0.0, 1e-20, -1e-20, 1e-17])
+def test_a_sphere_sliding_along_an_elastic_cylinder_wall_is_parted(vr):
+    """Touching the wall and moving along it, the sphere meets the wall at
+    once (outwards by rounding) and its impact is below an ulp of its
+    velocity: until engine 0.1.0+loop12 it was found touching again and
+    again at the same instant and the run stopped as a zero-time "collapse"
+    after one impact, at t = 9e-16 s, although the wall is elastic.  Now it
+    leaves the wall at a few ulps of its speed and slides on, by chords."""
+    sc, vel = _sliding_on_the_wall(vr, 1.0, Stabilisers(None, None))
+    sim = granular.Simulation(sc)
+    sim.run(events=20_000)
+    assert sim.counters["wall"] + sim.counters["graze"] == 20_000
+    assert sim.time > 1e-3                          # time moves on
+    sim.check()
+    speed = np.linalg.norm(sim.velocities[0])
+    assert speed == pytest.approx(0.7, rel=1e-12)
+    e_kin = sim.kinetic_energy()
+    assert abs(e_kin - 0.5 * (vel ** 2).sum() - sim.ledger.net()) < 1e-16
+
+
+def test_a_sphere_sliding_along_an_inelastic_cylinder_wall_collapses_without_the_stabiliser():
+    """The same at c_w = 0.9: with no wall stabiliser it is the paper's wall
+    collapse, stopped at its first impact with a CollapseError that names
+    it; with the stabiliser the sphere leaves the wall at its threshold speed."""
+    sc, _ = _sliding_on_the_wall(0.0, 0.9, Stabilisers(None, None))
+    sim = granular.Simulation(sc)
+    with pytest.raises(CollapseError, match="sliding along a wall"):
+        sim.run(events=1000)
+    assert sim.time < 1e-14 and sim.counters["wall"] == 1
+    sc, _ = _sliding_on_the_wall(0.0, 0.9, Stabilisers(wall_speed=1e-3, base_rest_speed=None))
+    sim = granular.Simulation(sc)
+    sim.run(events=1)
+    assert sim.counters["wall_stabiliser"] == 1
+    x, v = sim.positions[0], sim.velocities[0]
+    assert (x[:2] @ v[:2]) / np.hypot(x[0], x[1]) == pytest.approx(-1e-3, rel=1e-9)
+    sim.run(events=1000)                            # it crosses the cylinder and comes back
+    sim.check()
 
 
 def test_a_promoted_candidate_is_not_followed_by_a_guess():

@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import granular
+from granular.scene import Stabilisers
 from granular.testing import KINDS, assert_same_run, check_run, random_scene, soak_one
 
 seeds = st.integers(0, 2 ** 63 - 1)
@@ -57,7 +58,9 @@ def test_unknown_kind_is_refused():
 
 
 def test_check_run_sees_a_ledger_that_does_not_close():
-    sim = granular.Simulation(random_scene(np.random.default_rng(3), kind="bed", max_particles=100))
+    # (this draw has the stabilisers off: its c_w = 0.6 wall collapses, as the paper's would)
+    scene = random_scene(np.random.default_rng(3), kind="bed", max_particles=100)
+    sim = granular.Simulation(scene.evolve(stabilisers=Stabilisers()))
     e0 = sim.kinetic_energy() + sim.potential_energy()
     sim.run(events=2_000)
     check_run(sim, e0)
