@@ -807,7 +807,7 @@ class Scene:
             raise _err("initial.positions", f"array of shape {gi.positions.shape}",
                        f"({n}, 3): one row per particle of the species counts")
         self._check_inside(gi.positions, "initial.positions")
-        pair = _first_overlap(gi.positions, self.radii, self._tree_boxsize())
+        pair = _first_overlap(gi.positions, self.radii, self._periodic_lengths())
         if pair is not None:
             i, j, dist, contact = pair
             raise _err("initial.positions", f"particles {i} and {j}",
@@ -1025,12 +1025,13 @@ class Scene:
             lo[2] = -self.base.top
         return lo, hi
 
-    def _tree_boxsize(self) -> np.ndarray | None:
+    def _periodic_lengths(self) -> np.ndarray | None:
+        """Per axis the length of a periodic axis and 0 for an open one
+        (scipy's cKDTree boxsize; None: no periodic axis)."""
         c = self.container
         if isinstance(c, Cylinder) or not any(c.periodic):
             return None
-        big = 4.0 * (max(c.lengths) + self.max_diameter)
-        return np.array([L if p else big for L, p in zip(c.lengths, c.periodic)])
+        return np.array([L if p else 0.0 for L, p in zip(c.lengths, c.periodic)])
 
     # ------------------------------------------------------------ initial state
 
@@ -1051,7 +1052,7 @@ class Scene:
         else:
             pos = self._place_lattice(rng)
         self._check_inside(pos, "initial_state positions")
-        pair = _first_overlap(pos, self.radii, self._tree_boxsize())
+        pair = _first_overlap(pos, self.radii, self._periodic_lengths())
         if pair is not None:  # guaranteed by construction
             raise RuntimeError(f"internal error: placement produced overlapping particles {pair}")
         vrng = np.random.default_rng(vel_ss)
@@ -1083,7 +1084,7 @@ class Scene:
         """Random sequential insertion in batches (larger spheres first), cKDTree-accelerated."""
         from scipy.spatial import cKDTree
 
-        boxsize = self._tree_boxsize()
+        boxsize = self._periodic_lengths()
         periodic = (np.array(self.container.periodic) if isinstance(self.container, Box)
                     else np.zeros(3, bool))
         order = sorted(range(self.n_species), key=lambda s: -self.species[s].diameter)
@@ -1264,30 +1265,50 @@ class Scene:
 # --------------------------------------------------------------------------- geometry helpers
 
 
-def _first_overlap(pos: np.ndarray, radii: np.ndarray, boxsize: np.ndarray | None
-                   ) -> tuple[int, int, float, float] | None:
-    """First overlapping pair (i, j, distance, contact distance), or None."""
+def _overlapping_pairs(pos: np.ndarray, radii: np.ndarray, periodic_lengths: np.ndarray | None,
+                       tolerance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs (i < j) closer than (1 - tolerance) times their contact distance,
+    the periodic axes wrapped (minimum image): ((M, 2) pairs, (M,) distances,
+    (M,) contact distances).
+
+    ``periodic_lengths`` is None or, per axis, the length of a periodic axis
+    and 0 for an open one (scipy's ``cKDTree`` boxsize: an open axis takes any
+    coordinate, e.g. a sphere below the base top during a run)."""
     from scipy.spatial import cKDTree
 
+    none = (np.empty((0, 2), dtype=np.intp), np.empty(0), np.empty(0))
     if len(pos) < 2:
-        return None
-    p = pos  # periodic axes are in [0, L); walled axes are >= 0 and far below boxsize
-    tree = cKDTree(p, boxsize=boxsize)
-    pairs = tree.query_pairs(2.0 * float(radii.max()) * (1 - _TOL), output_type="ndarray")
+        return none
+    x, box = pos, None
+    if periodic_lengths is not None and np.any(np.asarray(periodic_lengths) > 0):
+        box = np.asarray(periodic_lengths, dtype=float)
+        per = box > 0
+        x = pos.copy()
+        x[:, per] = np.mod(x[:, per], box[per])
+        x[:, per] = np.where(x[:, per] >= box[per], 0.0, x[:, per])   # (mod can round up to L)
+    tree = cKDTree(x, boxsize=box)
+    pairs = tree.query_pairs(2.0 * float(radii.max()) * (1 - tolerance), output_type="ndarray")
     if len(pairs) == 0:
-        return None
-    d = p[pairs[:, 0]] - p[pairs[:, 1]]
-    if boxsize is not None:
-        d -= boxsize * np.round(d / boxsize)
+        return none
+    pairs = np.sort(pairs, axis=1)
+    d = x[pairs[:, 0]] - x[pairs[:, 1]]
+    if box is not None:
+        d -= np.where(per, box * np.round(d / np.where(per, box, 1.0)), 0.0)
     dist = np.sqrt((d * d).sum(axis=1))
     contact = radii[pairs[:, 0]] + radii[pairs[:, 1]]
-    bad = dist < contact * (1 - _TOL)
-    if not bad.any():
+    bad = dist < contact * (1 - tolerance)
+    return pairs[bad], dist[bad], contact[bad]
+
+
+def _first_overlap(pos: np.ndarray, radii: np.ndarray, periodic_lengths: np.ndarray | None
+                   ) -> tuple[int, int, float, float] | None:
+    """First overlapping pair (i, j, distance, contact distance) in index
+    order, or None."""
+    pairs, dist, contact = _overlapping_pairs(pos, radii, periodic_lengths, _TOL)
+    if len(pairs) == 0:
         return None
-    idx = np.flatnonzero(bad)
-    k = idx[np.lexsort((pairs[idx, 1], pairs[idx, 0]))[0]]
-    i, j = sorted((int(pairs[k, 0]), int(pairs[k, 1])))
-    return i, j, float(dist[k]), float(contact[k])
+    k = np.lexsort((pairs[:, 1], pairs[:, 0]))[0]
+    return int(pairs[k, 0]), int(pairs[k, 1]), float(dist[k]), float(contact[k])
 
 
 def _sample(rng: np.random.Generator, k: int, lo: np.ndarray, hi: np.ndarray, rc: float | None,

@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import CollapseError, PythonPathWarning, ValidationError
 from .ledger import KINDS, Ledger
-from .scene import Box, Cylinder, SawtoothDrive, Scene, SinusoidalDrive, StaticBase
+from .scene import Box, Cylinder, SawtoothDrive, Scene, SinusoidalDrive, StaticBase, _overlapping_pairs
 
 __all__ = ["Simulation", "RunStats", "ENGINE_VERSION"]
 
@@ -400,35 +400,16 @@ class Simulation:
         times its contact distance (periodic axes wrapped), a sphere is
         outside a boundary, a coordinate is not finite, or the event
         calendar is not the one its candidate events define."""
-        from scipy.spatial import cKDTree
-
         x = self.positions
         r = self.radii
         if not np.all(np.isfinite(x)) or not np.all(np.isfinite(self.velocities)):
             raise AssertionError("non-finite positions or velocities")
-        box = None
-        c = self.scene.container
-        if isinstance(c, Box) and any(c.periodic):
-            # a boxsize of 0 leaves an axis open (scipy's cKDTree): walled axes
-            periodic = np.array(c.periodic)
-            box = np.where(periodic, np.array(c.lengths), 0.0)
-            x = x.copy()
-            x[:, periodic] = np.mod(x[:, periodic], box[periodic])
-            x[:, periodic] = np.where(x[:, periodic] >= box[periodic], 0.0, x[:, periodic])
-        tree = cKDTree(x, boxsize=box)
-        pairs = tree.query_pairs(2 * r.max() * (1 - 1e-15), output_type="ndarray")
+        pairs, dist, sigma = _overlapping_pairs(x, r, self.scene._periodic_lengths(), tolerance)
         if len(pairs):
-            d = x[pairs[:, 0]] - x[pairs[:, 1]]
-            if box is not None:
-                d -= np.where(periodic, box * np.round(d / np.where(periodic, box, 1.0)), 0.0)
-            dist = np.linalg.norm(d, axis=1)
-            sigma = r[pairs[:, 0]] + r[pairs[:, 1]]
-            bad = dist < sigma * (1 - tolerance)
-            if bad.any():
-                k = int(np.argmax(sigma - dist))
-                i, j = pairs[k]
-                raise AssertionError(f"particles {i} and {j} overlap: distance {dist[k]!r} < "
-                                     f"contact {sigma[k]!r} at t = {self.time!r}")
+            k = int(np.argmax(sigma - dist))
+            i, j = pairs[k]
+            raise AssertionError(f"particles {i} and {j} overlap: distance {dist[k]!r} < "
+                                 f"contact {sigma[k]!r} at t = {self.time!r}")
         pos = self.positions
         for b in self.boundaries:
             base = b.kind_name == "base"
