@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import granular
 from granular.errors import CollapseError, ValidationError
@@ -868,14 +870,15 @@ def test_a_touching_pair_approaching_below_rounding_is_parted():
     assert abs(sim.kinetic_energy() - 0.5 * (vel ** 2).sum() - led.net()) < 1e-18
 
 
-def _sliding_on_the_wall(vr, c_wall, stabilisers):
-    """One sphere touching the cylinder wall at t = 0, moving along it at
-    0.7 m/s with a radial speed vr (outwards > 0)."""
-    R, r, th = 5.0, 0.5, 0.3
+def _sliding_on_the_wall(vr, c_wall, stabilisers, th=0.3, speed=0.7, vz=0.0):
+    """One sphere touching the cylinder wall at t = 0 (at angle th), moving
+    along it at ``speed`` with a radial speed vr (outwards > 0) and a vertical
+    speed vz."""
+    R, r = 5.0, 0.5
     e = np.array([math.cos(th), math.sin(th), 0.0])
     tangent = np.array([-e[1], e[0], 0.0])
     pos = np.array([(R - r) * e + np.array([0.0, 0.0, 2.0])])
-    vel = np.array([0.7 * tangent + vr * e])
+    vel = np.array([speed * tangent + vr * e + np.array([0.0, 0.0, vz])])
     return Scene(species=(Species("a", 2 * r, 1, mass=1.0),),
                  restitution=Restitution.uniform(1, 1.0, c_wall, 1.0),
                  container=Cylinder(R), gravity=(0.0, 0.0, 0.0), base=StaticBase(),
@@ -900,6 +903,34 @@ def test_a_sphere_sliding_along_an_elastic_cylinder_wall_is_parted(vr):
     assert speed == pytest.approx(0.7, rel=1e-12)
     e_kin = sim.kinetic_energy()
     assert abs(e_kin - 0.5 * (vel ** 2).sum() - sim.ledger.net()) < 1e-16
+
+
+@settings(max_examples=60, deadline=None)
+@given(th=st.floats(0.0, 2 * math.pi), speed=st.floats(1e-3, 10.0), vz=st.floats(-1.0, 1.0),
+       vr=st.sampled_from([0.0, 5e-324, 1e-300, 1e-20, -1e-20, 1e-17, -1e-17, 3e-16, -3e-16, 1e-14]))
+def test_an_elastic_cylinder_wall_never_holds_a_sphere_sliding_along_it(th, speed, vz, vr):
+    """Property: wherever on the wall, at whatever speed along it and with a
+    radial speed of rounding size (vr x speed), every wall contact after the
+    first comes later than the one before (the sphere leaves by chords), the
+    speed is kept and the ledger closes; before loop12 the contacts stuck at
+    one instant after the first impact.  (Cell crossings may share an
+    instant: the sphere can start on a cell face.)"""
+    sc, vel = _sliding_on_the_wall(vr * speed, 1.0, Stabilisers(None, None), th=th, speed=speed, vz=vz)
+    sim = granular.Simulation(sc)
+    last, contacts = None, 0
+    for _ in range(60):
+        before = sim.counters["wall"] + sim.counters["graze"]
+        sim.run(events=1)
+        if sim.counters["wall"] + sim.counters["graze"] > before:
+            if last is not None:
+                assert sim.time > last
+            last = sim.time
+            contacts += 1
+    assert contacts >= 20
+    sim.check()
+    assert np.linalg.norm(sim.velocities[0]) == pytest.approx(np.linalg.norm(vel[0]), rel=1e-13)
+    e0 = 0.5 * (vel ** 2).sum()
+    assert abs(sim.kinetic_energy() - e0 - sim.ledger.net()) <= 1e-14 * e0
 
 
 def test_a_sphere_sliding_along_an_inelastic_cylinder_wall_collapses_without_the_stabiliser():
