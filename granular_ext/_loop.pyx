@@ -1972,8 +1972,9 @@ cdef class Engine:
         PART_EPS sqrt(ew), as _part does for a pair.  A sphere touching a
         cylinder wall and moving along it (v . n at rounding) was otherwise
         found touching again at once, again and again (a zero-time
-        "collapse" of an elastic wall); a flat wall or a static base stores
-        the normal component itself and never needs it."""
+        "collapse" of an elastic wall).  An axis-aligned flat wall or a
+        static base reflects the normal component exactly and never needs
+        it; a curved, tilted or moving boundary mixes components and can."""
         cdef double u = 0.0, need
         cdef int k
         for k in range(3):
