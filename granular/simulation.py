@@ -84,6 +84,25 @@ def _build_boundaries(scene: Scene) -> list:
     return out
 
 
+def _natural_event_rate(scene: Scene, velocities: np.ndarray) -> float:
+    """N times the scene's own frequency: the largest of the drive frequency,
+    rms speed / smallest diameter and sqrt(|g| / smallest diameter) (0 when
+    nothing sets one).  A healthy run's event rate is 1-10^3 times this (a
+    dense gas's mean free path is a small part of a diameter); the rate rule
+    stops a run at 10^6 times it, or 10^6 times its own lowest window."""
+    d = min(sp.diameter for sp in scene.species if sp.count) if scene.n_particles else 0.0
+    if not d > 0.0:
+        return 0.0
+    f = 0.0
+    if isinstance(scene.base, (SawtoothDrive, SinusoidalDrive)):
+        f = float(scene.base.frequency)
+    v = np.asarray(velocities, dtype=float)
+    if len(v):
+        f = max(f, float(np.sqrt((v * v).sum(axis=1).mean())) / d)
+    f = max(f, math.sqrt(float(np.linalg.norm(scene.gravity)) / d))
+    return scene.n_particles * f
+
+
 def _grid(scene: Scene, positions: np.ndarray, shell: float = 0.0):
     """Cell grid (lower corner, cell size, cells per axis, periodic, box):
     cells no smaller than the largest diameter (plus the neighbour-list
@@ -197,7 +216,9 @@ class Simulation:
             scene.n_species, shell)
         self.wall_seconds = 0.0
         self._ledger_origin = None
-        if _state is not None:
+        if _state is None:
+            self._engine.seed_rate_reference(_natural_event_rate(scene, velocities))
+        else:
             self._engine.set_state({k: v for k, v in _state.items()
                                     if k not in ("rule", "wall_seconds", "grid", "shell")})
             if "rule" in _state and hasattr(self.rule, "set_state"):
@@ -298,7 +319,9 @@ class Simulation:
         recent = Counter(eng.recent_particles()).most_common(6)
         who = ", ".join(f"{p} (species {self.species[p] + 1}, {n} of the last 256 events)" for p, n in recent)
         what = {1: "a run of simultaneous zero-time events",
-                2: f"the event rate growing more than {eng.rate_factor:g}-fold",
+                2: f"an event rate more than {eng.rate_factor:g} times its lowest so far or the "
+                   "scene's own (N x the largest of the drive frequency, rms speed / diameter and "
+                   "sqrt(g / diameter))",
                 3: "an inelastic impact at a normal speed below 1e-12 of the speeds involved "
                    "(an approach worn down by a sequence of inelastic impacts, or a sphere sliding "
                    "along a wall or riding a base with no stabiliser to lift it off)"}[status]

@@ -2263,6 +2263,14 @@ cdef class Engine:
                 self.win_start_time = self.t_now
         return status, self.n_events - e0
 
+    def seed_rate_reference(self, double rate):
+        """Take ``rate`` (events per simulated second) as the lowest event
+        rate so far if it is lower: the rate rule then also stops a run whose
+        first windows are already rate_factor times faster (a sphere resting
+        on a vibrating base from t = 0, no stabiliser)."""
+        if rate > 0.0 and (self.rate_ref == 0.0 or rate < self.rate_ref):
+            self.rate_ref = rate
+
     # ------------------------------------------------------------ accessors
     def positions(self, double T=-1.0):
         """(N, 3) positions at time T (default: now), without touching the state."""

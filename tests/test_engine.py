@@ -25,7 +25,7 @@ import granular
 from granular.errors import CollapseError, ValidationError
 from granular.ledger import BASE, BASE_STABILISER, PAIR, WALL, WALL_STABILISER
 from granular.scene import (
-    Box, Cylinder, GivenInitial, RandomInitial, Restitution, Scene, Species, Stabilisers,
+    Box, Cylinder, GivenInitial, RandomInitial, Restitution, Scene, SinusoidalDrive, Species, Stabilisers,
     StaticBase, paper_scene,
 )
 
@@ -949,6 +949,32 @@ def test_a_sphere_sliding_along_an_inelastic_cylinder_wall_collapses_without_the
     x, v = sim.positions[0], sim.velocities[0]
     assert (x[:2] @ v[:2]) / np.hypot(x[0], x[1]) == pytest.approx(-1e-3, rel=1e-9)
     sim.run(events=1000)                            # it crosses the cylinder and comes back
+    sim.check()
+
+
+@pytest.mark.parametrize("c_base", [1.0, 0.9])
+def test_a_sphere_resting_on_a_vibrating_base_from_the_start_is_stopped_without_the_stabiliser(c_base):
+    """A sphere at rest on a sinusoidal base at its top (A w^2 < g: the base
+    never throws it), the stabilisers off: it bounces within the root
+    finder's tolerance at 1e11 events per simulated second, from the first
+    event on, so the rate rule had no slower window to compare with and the
+    run crawled on (1e-6 s per 1e5 events).  The rule now also compares with
+    the scene's own rate (N x sqrt(g / d) here); with the base-rest
+    stabiliser the sphere hops and the run goes on."""
+    A, nu, r = 0.01, 2.0, 0.5
+    def scene(stabilisers):
+        return Scene(species=(Species("a", 2 * r, 1, mass=1.0),),
+                     restitution=Restitution.uniform(1, 1.0, 1.0, c_base), container=Cylinder(5.0),
+                     gravity=(0.0, 0.0, -9.81), base=SinusoidalDrive(A, nu, phase=0.25),
+                     initial=GivenInitial(np.array([[0.0, 0.0, A + r]]), np.array([[0.3, 0.0, 0.0]])),
+                     stabilisers=stabilisers)
+    sim = granular.Simulation(scene(Stabilisers(None, None)))
+    with pytest.raises(CollapseError, match="the scene's own"):
+        sim.run(events=400_000)
+    assert sim.counters["events"] <= 50 * 1 + 100_000 and sim.time < 1e-5
+    sim = granular.Simulation(scene(Stabilisers()))
+    sim.run(events=400_000)
+    assert sim.time > 0.5 and sim.counters["base_stabiliser"] > 0
     sim.check()
 
 
