@@ -1865,29 +1865,34 @@ cdef class Engine:
         _compensated_add(self.le, self.lec, (kind * self.S + a) * self.S + b, dE)
 
     # ---------------------------------------------------------------- events
-    cdef void _part(self, Particle* a, Particle* b, const double* n, double mi, double mj,
+    cdef void _part(self, double* va, double* vb, const double* n, double sa, double sb,
                     double e0) noexcept:
-        """Make a touching pair whose approach is at the rounding of its
-        velocities separate at PART_EPS sqrt(e0) (e0 = |v_a|^2 + |v_b|^2).
+        """Make two bodies touching along n whose approach (va - vb) . n is at
+        the rounding of their velocities separate at PART_EPS sqrt(e0) (e0:
+        the sum of their squared speeds), the extra normal impulse shared
+        sa : sb (a pair: as the masses share an impact's; a boundary: 1 : 0,
+        vb its velocity).
 
         An impact that slow changes no velocity (it is below half an ulp) or
-        leaves an approach of a few ulps, so the pair would be predicted at
-        the same instant again and again (a random soak met one: an elastic
-        lattice stopped as a "collapse", a pair approaching at 1e-20 m/s
-        beside velocities of 1e-2 m/s).  The extra impulse, along the normal
-        and shared as the masses share an impact's, changes the energy by a
-        few ulps of it (booked) and the momentum by rounding."""
+        leaves an approach of a few ulps, so the two would be predicted at
+        the same instant again and again: a random soak's elastic lattice
+        stopped as a "collapse" (a pair approaching at 1e-20 m/s beside
+        velocities of 1e-2 m/s), and so did a sphere touching a cylinder wall
+        and moving along it.  An axis-aligned flat wall or a static base
+        reflects the normal component exactly and never needs it; a curved,
+        tilted or moving boundary mixes components and can.  The energy
+        changes by a few ulps of it (booked), the momentum by rounding."""
         cdef double u = 0.0, need, fa, fb
         cdef int k
         for k in range(3):
-            u += (a.v[k] - b.v[k]) * n[k]
+            u += (va[k] - vb[k]) * n[k]
         need = u + PART_EPS * sqrt(e0)
         if need > 0.0:
-            fa = mj / (mi + mj) * need
-            fb = mi / (mi + mj) * need
+            fa = sa * need
+            fb = sb * need
             for k in range(3):
-                a.v[k] -= fa * n[k]
-                b.v[k] += fb * n[k]
+                va[k] -= fa * n[k]
+                vb[k] += fb * n[k]
 
     cdef int _collide_pair(self, int i, int j, double T) except -1:
         cdef Particle* a = &self.P[i]
@@ -1929,7 +1934,7 @@ cdef class Engine:
                 a.v[k] -= fi * n[k]
                 b.v[k] += fj * n[k]
             if expect(slow, 0):
-                self._part(a, b, n, mi, mj, e0i + e0j)
+                self._part(a.v, b.v, n, mj / (mi + mj), mi / (mi + mj), e0i + e0j)
             e1i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
             e1j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
             self._book(KIND_PAIR, si, sj, 0.5 * mi * (e1i - e0i))
@@ -1938,7 +1943,7 @@ cdef class Engine:
         else:
             self.n_graze += 1
             if slow:
-                self._part(a, b, n, mi, mj, e0i + e0j)
+                self._part(a.v, b.v, n, mj / (mi + mj), mi / (mi + mj), e0i + e0j)
                 e1i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
                 e1j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
                 # (a graze is no impact: its few ulps of energy are booked uncounted)
@@ -1964,25 +1969,6 @@ cdef class Engine:
         else:
             self._predict_full(j)
         return status
-
-    cdef void _part_boundary(self, Particle* q, const double* n, const double* vw,
-                             double ew) noexcept:
-        """Make a sphere whose approach to a boundary is at the rounding of
-        its velocity (and the boundary's, ew = |v|^2 + |v_w|^2) leave it at
-        PART_EPS sqrt(ew), as _part does for a pair.  A sphere touching a
-        cylinder wall and moving along it (v . n at rounding) was otherwise
-        found touching again at once, again and again (a zero-time
-        "collapse" of an elastic wall).  An axis-aligned flat wall or a
-        static base reflects the normal component exactly and never needs
-        it; a curved, tilted or moving boundary mixes components and can."""
-        cdef double u = 0.0, need
-        cdef int k
-        for k in range(3):
-            u += (q.v[k] - vw[k]) * n[k]
-        need = u + PART_EPS * sqrt(ew)
-        if need > 0.0:
-            for k in range(3):
-                q.v[k] -= need * n[k]
 
     cdef int _collide_boundary(self, int i, int kb, double T) except -1:
         cdef Particle* q = &self.P[i]
@@ -2024,7 +2010,7 @@ cdef class Engine:
             for k in range(3):
                 q.v[k] -= (1.0 + c) * u * n[k]          # Eqs. (3), (4)
             if expect(slow, 0):
-                self._part_boundary(q, n, vw, ew)
+                self._part(q.v, vw, n, 1.0, 0.0, ew)
             e1 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
             self._book(kind, si, si, 0.5 * mi * (e1 - e0))
             if kind == KIND_WALL:
@@ -2045,7 +2031,7 @@ cdef class Engine:
         else:
             self.n_graze += 1
             if slow:
-                self._part_boundary(q, n, vw, ew)
+                self._part(q.v, vw, n, 1.0, 0.0, ew)
                 e1 = q.v[0] * q.v[0] + q.v[1] * q.v[1] + q.v[2] * q.v[2]
                 self._book_energy(kind, si, si, 0.5 * mi * (e1 - e0))   # (uncounted: no impact)
         self.P[i].nc += 1

@@ -93,9 +93,9 @@ def test_three_spheres_in_a_line_collapse_below_the_critical_restitution(gap2):
     in a finite time) only for c < 7 - 4 sqrt(3) = 0.0718 (McNamara & Young,
     Phys. Fluids A 4, 496 (1992)): below it the engine stops with a
     CollapseError once an impact's normal speed has worn down to 1e-12 of
-    the spheres' speeds; above it the sequence is finite (3-6 impacts at
-    0.1 and 0.3; at 0.075, just above, 17 impacts leave relative speeds
-    of 1e-10 m/s), and 1000 s pass without a collapse."""
+    the spheres' speeds; above it the sequence is finite (6 impacts at
+    0.1, 11-12 at 0.3; at 0.075, just above, 17 impacts leave relative
+    speeds of 1e-10 m/s), and 1000 s pass without a collapse."""
     for c in (0.03, 0.05, 0.07):
         sim = _three_in_a_line(c, gap2)
         with pytest.raises(CollapseError, match="inelastic impact at a normal speed") as ei:
