@@ -26,7 +26,7 @@ __all__ = ["Simulation", "RunStats", "ENGINE_VERSION"]
 
 #: version of the event loop's numerics: bump it whenever a change can alter
 #: trajectories, so that cached sweep results are recomputed
-ENGINE_VERSION = "0.1.0+loop12"
+ENGINE_VERSION = "0.1.0+loop13"
 #: events per call into the compiled loop: between calls Python handles
 #: signals (Ctrl-C, SIGTERM), progress callbacks and checkpoints
 CHUNK_EVENTS = 200_000
@@ -107,25 +107,29 @@ def _grid(scene: Scene, positions: np.ndarray, shell: float = 0.0):
     """Cell grid (lower corner, cell size, cells per axis, periodic, box):
     cells no smaller than the largest diameter (plus the neighbour-list
     shell); for a cylinder the z range runs from the base's lowest point up to
-    well above the fill, the top layer holding everything above."""
+    well above the fill, the top layer holding everything above.  At most
+    MAX_CELLS cells, and MAX_AXIS_CELLS along an axis (the engine's 16-bit
+    cell coordinates): beyond, the cells are larger."""
+    from granular_ext._loop import MAX_AXIS_CELLS
+
     d = scene.max_diameter + shell
     c = scene.container
     if isinstance(c, Cylinder):
         R = c.radius
-        n_xy = max(1, int(math.floor(2 * R / d)))
+        n_xy = min(MAX_AXIS_CELLS, max(1, int(math.floor(2 * R / d))))
         size_xy = 2 * R / n_xy
         z_lo = -scene.base.amplitude if isinstance(scene.base, (SawtoothDrive, SinusoidalDrive)) else 0.0
         if scene.base is None:
             z_lo = float(positions[:, 2].min()) - d if len(positions) else 0.0
         z_hi = max(2.0 * scene.fill_height(), float(positions[:, 2].max()) + d, z_lo + 40 * d)
         n_z = max(1, int(math.ceil((z_hi - z_lo) / d)))
-        n_z = min(n_z, max(1, MAX_CELLS // (n_xy * n_xy)))
+        n_z = min(n_z, MAX_AXIS_CELLS, max(1, MAX_CELLS // (n_xy * n_xy)))
         lo = (-R, -R, z_lo)
         size = (size_xy, size_xy, d)
         n = (n_xy, n_xy, n_z)
         return lo, size, n, (False, False, False), (2 * R, 2 * R, 0.0)
     L = c.lengths
-    n = [max(1, int(math.floor(L[k] / d))) for k in range(3)]
+    n = [min(MAX_AXIS_CELLS, max(1, int(math.floor(L[k] / d)))) for k in range(3)]
     while n[0] * n[1] * n[2] > MAX_CELLS:
         k = int(np.argmax(n))
         n[k] = max(3 if c.periodic[k] else 1, n[k] // 2)

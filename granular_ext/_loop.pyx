@@ -124,12 +124,16 @@ cdef struct CellWalk:
 # walk read of the particle besides its particle record and its candidate
 # events (Ev).  The links of the cells' lists are apart (CellLink, 8 bytes):
 # walks follow other particles' links, and 100 000 spheres' links stay in L2
-# (0.8 MB).  Without gravity a record is 16 bytes, four to a cache line
-# (100 000 spheres' records take 1.6 MB).  Under gravity (axis_cache) each
-# record is followed by each axis's next crossing (AxisCache), 64 bytes in
-# all, one line: the records' stride is 2**rsh bytes (Engine._rec, _axc).
+# (0.8 MB).  A record is 12 bytes (coordinates below MAX_AXIS_CELLS), where
+# it lives depends on the scene: with cells and without gravity it takes
+# the place of the list centre in the particle's Ev (no list there), so an
+# event reads one line less and 100 000 spheres need 1.6 MB less; with
+# neighbour lists it is a 16-byte record apart; under gravity (axis_cache)
+# each record is followed by each axis's next crossing (AxisCache), 64 bytes
+# in all, one line.  The records' stride is 2**rsh bytes (Engine._rec, _axc).
 cdef struct CellRec:
-    int cc[3]        # cell coordinates
+    short cc[3]      # cell coordinates
+    short pad
     int ci           # linear cell index (derived from cc)
 
 cdef struct AxisCache:
@@ -141,10 +145,18 @@ cdef struct CellLink:
     int nx           # next and previous particle in the cell's list (-1: none)
     int pv
 
-CELLREC_DTYPE = np.dtype([("cc", "i4", 3), ("ci", "i4")])
+CELLREC_DTYPE = np.dtype({"names": ["cc", "ci"], "formats": [("i2", 3), "i4"],
+                          "offsets": [0, 8], "itemsize": 16})
 CELLREC_AXIS_DTYPE = np.dtype({"names": ["cc", "ci", "ct", "cd"],
-                               "formats": [("i4", 3), "i4", ("f8", 3), ("i1", 4)],
-                               "offsets": [0, 12, 16, 40], "itemsize": 64})
+                               "formats": [("i2", 3), "i4", ("f8", 3), ("i1", 4)],
+                               "offsets": [0, 8, 16, 40], "itemsize": 64})
+# the cell record in the place of an Ev's list centre (cells, no gravity)
+CELLREC_IN_EV_OFFSET = 32
+CELLREC_IN_EV_DTYPE = np.dtype({"names": ["cc", "ci"], "formats": [("i2", 3), "i4"],
+                                "offsets": [CELLREC_IN_EV_OFFSET, CELLREC_IN_EV_OFFSET + 8],
+                                "itemsize": 64})
+# cell coordinates are 16-bit (CellRec.cc)
+MAX_AXIS_CELLS = 32767
 CELLLINK_DTYPE = np.dtype([("nx", "i4"), ("pv", "i4")])
 
 # one axis's part of a cell walk: up to 3 cell coordinates along the axis, as
@@ -192,6 +204,7 @@ LEGACY_EV_DTYPE = np.dtype([("pt", "f8"), ("pt2", "f8"), ("bt", "f8"), ("ct", "f
                             ("pc2", "i8"), ("pj", "i4"), ("pj2", "i4"), ("bk", "i4"),
                             ("bre", "i2"), ("cd", "i2")])
 CALENDAR_DTYPE = np.dtype([("k", "f8"), ("i", "i4"), ("pad", "i4")])
+assert EV_DTYPE.fields["x0"][1] == CELLREC_IN_EV_OFFSET and EV_DTYPE.itemsize == 64
 
 # the most candidates a partner's walk may gather after a pair collision
 # (_gather_pair); a walk with more (small spheres in cells sized by large
@@ -441,7 +454,8 @@ cdef class Engine:
     cdef readonly int layout    # LAYOUT_*: which compiled copy of the walks runs
     cdef object _head, _R
     cdef CellRec* R       # per particle: cell (and under gravity the axes' crossings), see _rec
-    cdef int rsh          # log2 of the cell records' stride in bytes (4, or 6 under gravity)
+    cdef int rsh          # log2 of the cell records' stride in bytes (4, or 6 in Ev or under gravity)
+    cdef readonly bint rec_in_ev  # the cell records are in the Ev records (cells, no gravity)
     cdef object _LK
     cdef CellLink* LK     # per particle: cell-list links
     cdef int* head
@@ -555,6 +569,10 @@ cdef class Engine:
         self.hint = -1
         self.pf_a = self.pf_b = -1
         self.nch = <uint32_t*>cnp.PyArray_DATA(self._nch)
+        for k in range(3):
+            if not 1 <= int(cell_n[k]) <= MAX_AXIS_CELLS:
+                raise ValueError(f"cell_n[{k}] = {int(cell_n[k])}: cells per axis must be "
+                                 f"1 to {MAX_AXIS_CELLS} (16-bit cell coordinates)")
         for k in range(3):
             self.g[k] = float(gravity[k])
             self.nc[k] = int(cell_n[k])
@@ -776,20 +794,20 @@ cdef class Engine:
         return bool(ok)
 
     cdef inline void _occupancy_set(self, int i) noexcept:
-        cdef int* c = &self._rec(i).cc[0]
+        cdef short* c = &self._rec(i).cc[0]
         self.BX[(c[2] + 1) * self.bxs + c[1] + 1] |= (<uint64_t>1) << (c[0] + 1)
         self.BY[(c[2] + 1) * self.bys + c[0] + 1] |= (<uint64_t>1) << (c[1] + 1)
 
     cdef inline void _occupancy_clear(self, int i) noexcept:
         """Clear i's cell's bits if the cell is now empty (without a branch)."""
-        cdef int* c = &self._rec(i).cc[0]
+        cdef short* c = &self._rec(i).cc[0]
         cdef uint64_t empty = self.head[self._rec(i).ci] < 0
         self.BX[(c[2] + 1) * self.bxs + c[1] + 1] &= ~(empty << (c[0] + 1))
         self.BY[(c[2] + 1) * self.bys + c[0] + 1] &= ~(empty << (c[1] + 1))
 
     cdef inline uint64_t _mask27(self, int i) noexcept:
         """The occupancy bits of the 27 cells around i's, bit 9 dz + 3 dy + dx."""
-        cdef int* c = &self._rec(i).cc[0]
+        cdef short* c = &self._rec(i).cc[0]
         cdef uint64_t* r = self.BX + c[2] * self.bxs + c[1]     # row (z - 1, y - 1)
         cdef int sh = c[0], s = self.bxs
         return (((r[0] >> sh) & 7) | (((r[1] >> sh) & 7) << 3) | (((r[2] >> sh) & 7) << 6)
@@ -801,7 +819,7 @@ cdef class Engine:
         """The occupancy bits of the 9 cells of the layer at coordinate layer
         along axis k, around i's cell along the other two (bit 3 a + b, see
         OFF9); 0 if layer is outside the grid (the padding)."""
-        cdef int* c = &self._rec(i).cc[0]
+        cdef short* c = &self._rec(i).cc[0]
         # (by tables, not branches: the crossed axis is random)
         cdef uint64_t* r = self.mrow[k] + (layer + 1) * self.mlay[k] + c[self.moc[k]] * self.moth[k]
         cdef int s = self.mst[k], sh = c[self.msh[k]]
@@ -1085,13 +1103,20 @@ cdef class Engine:
         self._link(i)
 
     def _alloc_cell_records(self):
-        """The cell records: 16 bytes each, or 64 with the axes' crossings
-        under gravity (axis_cache)."""
+        """The cell records: in the Ev records' list-centre place with cells
+        and without gravity, else 16 bytes each apart, or 64 with the axes'
+        crossings under gravity (axis_cache).  (After the Ev records.)"""
+        self.rec_in_ev = not self.axis_cache and not self.use_nl
         if self.axis_cache:
             self._R = _aligned(self.N, CELLREC_AXIS_DTYPE)
             self._R["ct"] = INFINITY
             self._R["cd"] = -1
             self.rsh = 6
+        elif self.rec_in_ev:
+            self._R = self._E.view(CELLREC_IN_EV_DTYPE)     # (a view: its fields at an offset)
+            self.R = <CellRec*>(<char*>&self.E[0].x0[0])     # (CELLREC_IN_EV_OFFSET)
+            self.rsh = 6
+            return
         else:
             self._R = _aligned(self.N, CELLREC_DTYPE)
             self.rsh = 4
@@ -1103,7 +1128,7 @@ cdef class Engine:
 
     cdef inline AxisCache* _axc(self, int i) noexcept:
         """i's axes' crossings, which follow its cell record (axis_cache only)."""
-        return <AxisCache*>(<char*>self.R + (<Py_ssize_t>i << 6) + sizeof(CellRec))
+        return <AxisCache*>(<char*>self.R + (<Py_ssize_t>i << 6) + 16)
 
     cdef inline void _link(self, int i) noexcept:
         cdef int c = self._rec(i).ci
@@ -2337,7 +2362,8 @@ cdef class Engine:
         words[...] = words[order]
         for arr in (self._species, self._mass, self._nch, self._E, self._perm):
             arr[...] = arr[order]
-        self._R[...] = self._R[order]       # (the cell-list links are rebuilt below)
+        if not self.rec_in_ev:              # (else they came with E)
+            self._R[...] = self._R[order]   # (the cell-list links are rebuilt below)
         for arr in (self._E["pj"], self._E["pj2"]):
             m = arr >= 0
             arr[m] = old2new[arr[m]]
@@ -2368,7 +2394,7 @@ cdef class Engine:
 
     def _update_ci(self):
         """The linear cell index of every particle from its cell coordinates."""
-        cc3 = self._R["cc"]
+        cc3 = self._R["cc"].astype(np.int32)
         self._R["ci"] = cc3[:, 0] + self.nc[0] * (cc3[:, 1] + self.nc[1] * cc3[:, 2])
 
     cdef dict _arrays(self):
@@ -2383,7 +2409,7 @@ cdef class Engine:
         cdef int N = self.N
         R = self._R
         st = {"cnext": np.array(self._LK["nx"]), "cprev": np.array(self._LK["pv"]),
-              "cc": np.array(R["cc"]).reshape(-1)}
+              "cc": np.array(R["cc"], dtype=np.int32).reshape(-1)}
         if self.axis_cache:
             ct = np.full((N, 4), INFINITY)
             ct[:, :3] = R["ct"]
@@ -2420,6 +2446,8 @@ cdef class Engine:
         bit for bit."""
         st = {name: np.array(arr) for name, arr in self._arrays().items()}
         st["P"][:, 7] = self._radii_internal()     # (a state's P holds the radius there)
+        if self.rec_in_ev:
+            st["E"]["x0"] = 0.0     # (there: the cell records, kept apart in the state)
         st["ncoll"] = self._counts()
         st.update(self._record_state())
         st["scalars_f"] = np.array([self.t_now, self.win_start_time, self.last_T, self.rate_ref])
@@ -2451,6 +2479,8 @@ cdef class Engine:
                 raise ValueError(f"state array {name!r} has shape {src.shape} / {src.dtype}, "
                                  f"expected {dst.shape} / {dst.dtype}")
             dst[...] = src
+        if self.rec_in_ev:      # (the cell records live in E: the copy overwrote them)
+            self._R["cc"] = np.asarray(st["cc"]).reshape(self.N, 3)
         self._set_radii(np.array(self._P[:, 7]))    # (the state's radii)
         self._set_species()
         ncoll = np.asarray(st["ncoll"])

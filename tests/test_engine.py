@@ -323,6 +323,32 @@ def _small_in_big_cells(seed=2):
                  initial=RandomInitial(seed=seed, speed=1.0))
 
 
+def test_an_axis_longer_than_the_cell_coordinates_reach_gets_longer_cells():
+    """Cell coordinates are 16-bit (CellRec.cc): along an axis of more than
+    MAX_AXIS_CELLS diameters the grid takes MAX_AXIS_CELLS longer cells, and
+    a state made on a finer grid is refused by name.  Such a scene keeps its
+    cell records in the event records (cells, no gravity), and a restored
+    state continues bit for bit."""
+    from granular_ext._loop import MAX_AXIS_CELLS
+
+    scene = Scene(species=(Species("a", 1.0, 60, mass=1.0),),
+                  restitution=Restitution.uniform(1, pair=1.0, wall=1.0, base=1.0),
+                  container=Box((60_000.0, 2.5, 2.5), periodic=(True, False, False)),
+                  gravity=(0.0, 0.0, 0.0), initial=RandomInitial(seed=4, speed=1.0))
+    sim = granular.Simulation(scene)
+    assert sim.grid["n"][0] == MAX_AXIS_CELLS and sim._engine.rec_in_ev
+    sim.run(events=3_000)
+    sim.check()
+    state = sim.get_state()
+    twin = granular.Simulation.from_state(scene, state)
+    for s in (sim, twin):
+        s.run(events=3_000)
+    assert np.array_equal(sim.positions, twin.positions) and np.array_equal(sim.velocities, twin.velocities)
+    finer = dict(state, grid=dict(state["grid"], n=np.array([MAX_AXIS_CELLS + 1, 2, 2])))
+    with pytest.raises(ValueError, match=r"cell_n\[0\] = 32768: cells per axis must be 1 to 32767"):
+        granular.Simulation.from_state(scene, finer)
+
+
 def test_pair_gather_holds_each_partners_27_cells():
     """After a pair collision a large periodic box walks both partners'
     cells side by side (_gather_pair) before predicting them.  Each list
