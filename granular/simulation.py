@@ -18,6 +18,8 @@ from collections import Counter
 import attrs
 import numpy as np
 
+from granular_ext._loop import MAX_AXIS_CELLS
+
 from .errors import CollapseError, PythonPathWarning, ValidationError
 from .ledger import KINDS, Ledger
 from .scene import Box, Cylinder, SawtoothDrive, Scene, SinusoidalDrive, StaticBase, _overlapping_pairs
@@ -110,8 +112,6 @@ def _grid(scene: Scene, positions: np.ndarray, shell: float = 0.0):
     well above the fill, the top layer holding everything above.  At most
     MAX_CELLS cells, and MAX_AXIS_CELLS along an axis (the engine's 16-bit
     cell coordinates): beyond, the cells are larger."""
-    from granular_ext._loop import MAX_AXIS_CELLS
-
     d = scene.max_diameter + shell
     c = scene.container
     if isinstance(c, Cylinder):
