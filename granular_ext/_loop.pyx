@@ -158,6 +158,10 @@ CELLREC_IN_EV_DTYPE = np.dtype({"names": ["cc", "ci"], "formats": [("i2", 3), "i
 # cell coordinates are 16-bit (CellRec.cc)
 MAX_AXIS_CELLS = 32767
 CELLLINK_DTYPE = np.dtype([("nx", "i4"), ("pv", "i4")])
+# under gravity each axis's crossings follow the cell record in its line
+cdef enum:
+    AXIS_CACHE_OFFSET = 16
+assert CELLREC_AXIS_DTYPE.fields["ct"][1] == AXIS_CACHE_OFFSET
 
 # one axis's part of a cell walk: up to 3 cell coordinates along the axis, as
 # linear-index offsets (coordinate x stride) and periodic image code parts
@@ -1128,7 +1132,7 @@ cdef class Engine:
 
     cdef inline AxisCache* _axc(self, int i) noexcept:
         """i's axes' crossings, which follow its cell record (axis_cache only)."""
-        return <AxisCache*>(<char*>self.R + (<Py_ssize_t>i << 6) + 16)
+        return <AxisCache*>(<char*>self.R + (<Py_ssize_t>i << 6) + AXIS_CACHE_OFFSET)
 
     cdef inline void _link(self, int i) noexcept:
         cdef int c = self._rec(i).ci
@@ -2471,7 +2475,6 @@ cdef class Engine:
         legacy = np.asarray(st["E"]).dtype == LEGACY_EV_DTYPE
         if legacy:
             st = dict(st, E=_from_legacy_events(np.asarray(st["E"])))
-        self._load_record_state(st)
         self._load_lists(st)
         for name, dst in self._arrays().items():
             src = np.asarray(st[name])
@@ -2479,8 +2482,7 @@ cdef class Engine:
                 raise ValueError(f"state array {name!r} has shape {src.shape} / {src.dtype}, "
                                  f"expected {dst.shape} / {dst.dtype}")
             dst[...] = src
-        if self.rec_in_ev:      # (the cell records live in E: the copy overwrote them)
-            self._R["cc"] = np.asarray(st["cc"]).reshape(self.N, 3)
+        self._load_record_state(st)     # (after E: the cell records may live in it)
         self._set_radii(np.array(self._P[:, 7]))    # (the state's radii)
         self._set_species()
         ncoll = np.asarray(st["ncoll"])
