@@ -28,7 +28,7 @@ __all__ = ["Simulation", "RunStats", "ENGINE_VERSION"]
 
 #: version of the event loop's numerics: bump it whenever a change can alter
 #: trajectories, so that cached sweep results are recomputed
-ENGINE_VERSION = "0.1.0+loop13"
+ENGINE_VERSION = "0.1.0+loop14"
 #: events per call into the compiled loop: between calls Python handles
 #: signals (Ctrl-C, SIGTERM), progress callbacks and checkpoints
 CHUNK_EVENTS = 200_000

@@ -1409,6 +1409,13 @@ cdef class Engine:
         self.E[i].bre = best_re
         return 0
 
+    cdef inline double _pair_horizon(self, int i) noexcept:
+        """The time from which i's pair candidates cannot matter: its
+        boundary contact, which re-predicts it in full.  A re-check does not
+        (it re-predicts the boundaries alone), so behind one the search has
+        no horizon: a candidate dropped there would be lost."""
+        return self.E[i].bt if not self.E[i].bre else INFINITY
+
     cdef int _predict_full(self, int i) except -1:
         """All candidate events of particle i from the current time (i is
         advanced to it)."""
@@ -1420,10 +1427,11 @@ cdef class Engine:
             self._predict_boundaries(i)     # (without boundaries bt stays infinite)
         # Pair candidates later than an event that triggers a full
         # re-prediction anyway cannot matter: start the search there (it skips
-        # most roots).  That is the boundary contact, and in neighbour-list
+        # most roots).  That is a boundary contact, and in neighbour-list
         # mode also the list's expiry; a cell crossing is not (it rescans only
-        # the new layer and relies on the stored candidates).
-        best = self.E[i].bt
+        # the new layer and relies on the stored candidates), and neither is
+        # a boundary's re-check (it re-predicts the boundaries alone).
+        best = self._pair_horizon(i)
         if self.use_nl:
             self._predict_escape(i)
             if self.E[i].ct < best:
@@ -1510,7 +1518,7 @@ cdef class Engine:
         self._advance(i, self.t_now)
         if self.n_bounds:
             self._predict_boundaries(i)
-        best = self.E[i].bt
+        best = self._pair_horizon(i)
         self._predict_crossing(i)
         best2 = best
         while k < m:
@@ -2212,6 +2220,13 @@ cdef class Engine:
                     self.E[i].pt2 = INFINITY
                     self.E[i].pj2 = PJ_UNKNOWN     # (not -1: none, but not known)
                     self._schedule(i)
+                elif j == -1:
+                    # no other candidate before the horizon: every sphere that
+                    # has moved otherwise since holds its own pair with i, so
+                    # there is nothing to search for (docs/theory.rst)
+                    self.E[i].pt = INFINITY
+                    self.E[i].pj = -1
+                    self._schedule(i)
                 else:
                     self._predict_full(i)
             else:
@@ -2468,6 +2483,9 @@ cdef class Engine:
         else:
             st["nl"], st["nn"] = np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int32)
         st["nl_shift"] = np.array(NL_SHIFT, dtype=np.int32)
+        # a second candidate of -1 means none before the horizon (engine
+        # 0.1.0+loop14 on; before, also unknown after a promotion)
+        st["pj2_none"] = np.array(1, dtype=np.int8)
         return st
 
     def set_state(self, st):
@@ -2483,6 +2501,10 @@ cdef class Engine:
                                  f"expected {dst.shape} / {dst.dtype}")
             dst[...] = src
         self._load_record_state(st)     # (after E: the cell records may live in it)
+        if "pj2_none" not in st:
+            # an earlier engine's -1 may be an unknown second (after a
+            # promotion), which a stale earliest must not take for none
+            self._E["pj2"][self._E["pj2"] == -1] = PJ_UNKNOWN
         self._set_radii(np.array(self._P[:, 7]))    # (the state's radii)
         self._set_species()
         ncoll = np.asarray(st["ncoll"])

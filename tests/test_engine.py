@@ -1070,7 +1070,9 @@ def test_bitwalk_is_refused_where_it_cannot_apply():
 def test_more_than_eight_boundaries_run_without_culling():
     """The per-cell boundary masks are one byte: with more than 8 boundaries
     the culling is off.  Three extra walls out of reach (a closed box has six)
-    change no event of the box."""
+    change no event of the box (the positions agree to the rounding: a stale
+    earliest with no second skips the re-prediction, and "no second" means
+    none before the boundary contact, which the far walls move)."""
     from granular import PlaneWall
     base = _closed(elastic_box(n=300, eta=0.2))
     far = tuple(PlaneWall((-1.0 - k, 0.0, 0.0), (1.0, 0.0, 0.0)) for k in range(3))
@@ -1082,7 +1084,7 @@ def test_more_than_eight_boundaries_run_without_culling():
     for k in COUNTERS:
         assert a.counters[k] == b.counters[k], k
     assert a.counters["wall"] > 100
-    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-8)
 
 
 @pytest.mark.parametrize("neighbour_list", [False, True], ids=["cells", "lists"])

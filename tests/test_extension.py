@@ -225,6 +225,54 @@ def test_python_subclass_of_compiled_wall_same_trajectory():
     assert_same_run(ref, py)
 
 
+class Recheck(granular.Boundary):
+    """A boundary no sphere ever touches that asks for a re-check every
+    ``dt``: it must not change the physics."""
+
+    def __init__(self, dt):
+        super().__init__("wall")
+        self.dt = float(dt)
+
+    def predict(self, t, position, velocity, radius):
+        return (t + self.dt, True)
+
+    def contact(self, t, position, velocity, radius):
+        raise AssertionError("a re-check boundary was touched")
+
+    def inside(self, positions, radii):
+        return np.ones(len(positions), dtype=bool)
+
+    def to_dict(self):
+        return {"dt": self.dt}
+
+    @classmethod
+    def from_dict(cls, d):
+        return cls(d["dt"])
+
+
+@pytest.mark.parametrize("packing", [0.3, 0.45])      # cells, neighbour lists
+def test_re_checks_do_not_hide_pair_collisions(packing):
+    """A re-check re-predicts the boundaries alone, so a pair search behind
+    one must not stop at it (engine 0.1.0+loop13 did: its candidates later
+    than the re-check were dropped and never searched again, and the
+    spheres overlapped within 20 000 events).  Through 10 000 re-checks the
+    box sees the same collisions as without the boundary; the positions
+    differ by the rounding of the re-checks' clock advances."""
+    from granular.bench import box_scene
+    scene = box_scene(300, packing)
+    ref = granular.Simulation(scene)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PythonPathWarning)
+        sim = granular.Simulation(scene.evolve(boundaries=(Recheck(0.01),)))
+    assert sim._engine.use_nl == (packing > 0.35)
+    ref.run(time=0.4)
+    sim.run(time=0.4)
+    assert sim.counters["recheck"] > 10_000
+    assert sim.counters["pair"] == ref.counters["pair"] > 400
+    np.testing.assert_allclose(sim.positions, ref.positions, rtol=0, atol=1e-9)
+    sim.check()
+
+
 def test_python_boundary_errors_are_reported():
     class BadNormal(Lid):
         def contact(self, t, position, velocity, radius):
