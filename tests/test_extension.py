@@ -250,25 +250,30 @@ class Recheck(granular.Boundary):
         return cls(d["dt"])
 
 
-@pytest.mark.parametrize("packing", [0.3, 0.45])      # cells, neighbour lists
-def test_re_checks_do_not_hide_pair_collisions(packing):
+@pytest.mark.parametrize("kind", ["box_cells", "box_lists", "bed"])
+def test_re_checks_do_not_hide_pair_collisions(kind):
     """A re-check re-predicts the boundaries alone, so a pair search behind
     one must not stop at it (engine 0.1.0+loop13 did: its candidates later
-    than the re-check were dropped and never searched again, and the
+    than the re-check were dropped and never searched again, and the box's
     spheres overlapped within 20 000 events).  Through 10 000 re-checks the
-    box sees the same collisions as without the boundary; the positions
+    scene sees the same collisions as without the boundary; the positions
     differ by the rounding of the re-checks' clock advances."""
     from granular.bench import box_scene
-    scene = box_scene(300, packing)
+    if kind == "bed":
+        scene, dt, t_end, pairs = small_paper(), 0.002, 0.1, 250
+    else:
+        scene, dt, t_end, pairs = box_scene(300, 0.3 if kind == "box_cells" else 0.45), 0.01, 0.4, 400
     ref = granular.Simulation(scene)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PythonPathWarning)
-        sim = granular.Simulation(scene.evolve(boundaries=(Recheck(0.01),)))
-    assert sim._engine.use_nl == (packing > 0.35)
-    ref.run(time=0.4)
-    sim.run(time=0.4)
+        sim = granular.Simulation(scene.evolve(boundaries=(Recheck(dt),)))
+    assert sim._engine.use_nl == (kind == "box_lists")
+    ref.run(time=t_end)
+    sim.run(time=t_end)
     assert sim.counters["recheck"] > 10_000
-    assert sim.counters["pair"] == ref.counters["pair"] > 400
+    for k in ("pair", "wall", "base"):
+        assert sim.counters[k] == ref.counters[k], k
+    assert sim.counters["pair"] > pairs
     np.testing.assert_allclose(sim.positions, ref.positions, rtol=0, atol=1e-9)
     sim.check()
 
