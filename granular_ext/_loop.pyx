@@ -1938,6 +1938,11 @@ cdef class Engine:
         cdef double d = 0.0, u = 0.0, c, mi, mj, fi, fj, e0i, e0j, e1i, e1j
         cdef int k, si, sj, gi = -1, gj = -1, status = ST_OK
         cdef bint slow
+        # large periodic boxes with cells: walk both partners' cells first, so
+        # that their candidates' records load while the impact is computed
+        if (self.prefetch_next and not self.use_nl and not self.bitwalk
+                and self.layout == LAYOUT_PERIODIC):
+            gj = self._gather_pair(i, j, &gi)
         self._advance(i, T)
         self._advance(j, T)
         for k in range(3):
@@ -1992,9 +1997,6 @@ cdef class Engine:
             self.nch[i] += 1
         if self.P[j].nc == 0:
             self.nch[j] += 1
-        if (self.prefetch_next and not self.use_nl and not self.bitwalk
-                and self.layout == LAYOUT_PERIODIC):
-            gj = self._gather_pair(i, j, &gi)
         if gj >= 0:
             self._predict_gathered(i, self.LI, gi)
         else:
