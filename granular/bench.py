@@ -8,7 +8,13 @@ and the event mix.  Scenes:
 * ``paper``: the paper's vibrated mixture n1 = 525, n2 = 270 (study A), after
   an equilibration, on the saw-tooth base;
 * ``box``: elastic hard spheres in a periodic box at packing fraction 0.3 and
-  0.5 for N = 1 000, 10 000, 100 000 (lattice start, melted first);
+  0.5 for N = 1 000, 10 000, 100 000, from a jittered FCC lattice and
+  ``--box-warm`` collisions per sphere (20).  At 0.3 that melts the lattice;
+  at 0.5, inside the freezing-melting coexistence range (0.494-0.545), the
+  lattice stays a superheated crystal for thousands of collisions per
+  sphere (N = 4 000: 29 collisions per sphere per unit time at kT = 1
+  through 3 000 collisions per sphere, against the fluid's 40.6), so the
+  figures at 0.5 are the crystal's unless ``--box-warm`` is some 5 000;
 * ``cost``: what a scene pays for what it does not use (no gravity, no base,
   one species) against the same scene with them (issue "model no more");
 * ``scaling``: the CPU time per collision of the box at each N, relative to
