@@ -1152,6 +1152,34 @@ def test_state_with_narrower_list_rows_restores():
     assert b._engine.check_calendar()
 
 
+@pytest.mark.parametrize("neighbour_list", [False, True], ids=["cells", "lists"])
+def test_state_of_an_earlier_engine_reads_no_second_as_unknown(neighbour_list):
+    """Since engine 0.1.0+loop14 a second candidate of -1 means "none before
+    the horizon", and a stale earliest with none needs no search; earlier
+    engines also left -1 after a promotion, where the second is unknown.  A
+    state without the ``pj2_none`` mark (an earlier engine's) has every -1
+    read as unknown (-2), and runs on without an overlap; the engine's own
+    states keep their -1 and continue bit for bit."""
+    scene = elastic_box(n=400, eta=0.3, seed=4)
+    a = granular.Simulation(scene, neighbour_list=neighbour_list)
+    a.run(events=5000)
+    state = copy.deepcopy(a.get_state())
+    assert int(state["pj2_none"]) == 1
+    none = state["E"]["pj2"] == -1
+    assert none.any()
+    same = granular.Simulation.from_state(scene, copy.deepcopy(state))
+    del state["pj2_none"]
+    old = granular.Simulation.from_state(scene, state)
+    pj2 = old._engine.get_state()["E"]["pj2"]
+    assert (pj2[none] == -2).all() and (pj2 != -1).all()
+    a.run(events=20_000)
+    same.run(events=20_000)
+    _assert_identical(a, same)
+    old.run(events=20_000)
+    old.check()
+    assert old._engine.check_calendar()
+
+
 # =========================================================================== the checker itself
 
 @pytest.mark.parametrize("periodic", [(True, False, False), (False, True, True), (True, True, True)])
