@@ -1467,10 +1467,12 @@ cdef class Engine:
         self._schedule(i)
 
     cdef int _gather_pair(self, int i, int j, int* mi) noexcept:
-        """After a pair collision in a large periodic box with cells: walk
-        both partners' 27 cells side by side (their link loads independent),
+        """At a pair collision in a large periodic box with cells, before
+        the impact is computed (the walks read only the cells): walk both
+        partners' 27 cells side by side (their link loads independent),
         gathering the candidates into LI and LJ and requesting each record
-        as it is found, so that j's records arrive while i is predicted.
+        as it is found, so that the records arrive while the impact is
+        computed and i is predicted.
         Returns j's count and puts i's in mi (each partner itself excluded);
         -1 in both once either walk finds GATHER_MAX candidates.  The lists
         hold the candidates in the order _scan_walk would fold them.  (The
