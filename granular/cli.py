@@ -92,11 +92,40 @@ def _add_resume(sub):
     return p
 
 
+def _read_scene(path, field="scene"):
+    """The scene TOML file at ``path``, with one-line errors for a path that
+    is a directory or a file that is not UTF-8 text."""
+    from .errors import ValidationError
+    from .scene import Scene
+
+    try:
+        return Scene.from_toml(path)
+    except IsADirectoryError:
+        raise ValidationError(field, str(path), "a scene TOML file, but it is a directory") from None
+    except UnicodeDecodeError as e:
+        raise ValidationError(field, str(path), "a UTF-8 text (TOML) file",
+                              f"byte {e.start} cannot be decoded") from None
+
+
+def _write_results(path, results, **kwargs):
+    """Write the run file; if ``path`` fails after all, the finished run goes
+    to a rescue file (granular.io.write_run_or_rescue) and the exit status is 1."""
+    from .io import write_run_or_rescue
+
+    written, error = write_run_or_rescue(path, results, **kwargs)
+    if error is not None:
+        print(f"granular: error: could not write {path} ({type(error).__name__}: {error}); "
+              f"the run was saved to {written} instead", file=sys.stderr)
+        return written, 1
+    return written, 0
+
+
 def cmd_resume(args):
     from .checkpoint import Interrupted
-    from .io import write_run
+    from .io import check_output_path
     from .sampling import TqdmProgress, resume_sampling
 
+    check_output_path(args.output, "--output")
     progress = None if args.no_progress else TqdmProgress(file=sys.stderr)
     try:
         results, sim = resume_sampling(args.checkpoint, progress=progress,
@@ -107,22 +136,34 @@ def cmd_resume(args):
     finally:
         if progress is not None:
             progress.close()
-    write_run(args.output, results)
-    print(f"wrote {args.output}: {results.n_samples} samples over {results.elapsed:.4g} s simulated")
-    return 0
+    written, rc = _write_results(args.output, results)
+    print(f"wrote {written}: {results.n_samples} samples over {results.elapsed:.4g} s simulated")
+    return rc
 
 
 def cmd_run(args):
     import attrs
 
-    from .io import write_run
+    from .errors import ValidationError
+    from .io import check_output_path
     from .observables import Grid
     from .sampling import Protocol, TqdmProgress, sample_run
-    from .scene import Scene
     from .simulation import Simulation
 
-    scene = Scene.from_toml(args.scene)
+    # (everything a long run could fail on at its end is checked first)
+    check_output_path(args.output, "--output")
+    if args.checkpoint_file is not None:
+        check_output_path(args.checkpoint_file, "--checkpoint-file")
+    if args.snapshots_every is not None and not (math.isfinite(args.snapshots_every)
+                                                 and args.snapshots_every > 0):
+        raise ValidationError("--snapshots-every", args.snapshots_every,
+                              "a positive finite number (in the unit of --sample-every)")
+    scene = _read_scene(args.scene)
     if args.seed is not None:
+        if "seed" not in attrs.fields_dict(type(scene.initial)):
+            raise ValidationError("--seed", args.seed,
+                                  f"only for a scene with a random initial state; this scene's is "
+                                  f"{type(scene.initial).__name__}, which has no seed")
         scene = scene.evolve(initial=attrs.evolve(scene.initial, seed=args.seed))
     protocol = Protocol(equilibrate=args.equilibrate, sample_every=args.sample_every, sample=args.sample,
                         equilibrate_time=args.equilibrate_time, sample_every_time=args.sample_every_time,
@@ -148,11 +189,11 @@ def cmd_run(args):
             checkpoint = sim.get_state()
         except Exception as e:  # noqa: BLE001 - the results are still worth writing
             print(f"granular: warning: no checkpoint stored ({type(e).__name__}: {e})", file=sys.stderr)
-    write_run(args.output, results, checkpoint=checkpoint)
+    written, rc = _write_results(args.output, results, checkpoint=checkpoint)
     c = results.counters
-    print(f"wrote {args.output}: {results.n_samples} samples over {results.elapsed:.4g} s simulated, "
+    print(f"wrote {written}: {results.n_samples} samples over {results.elapsed:.4g} s simulated, "
           f"{c.get('events', 0)} events ({c.get('events_per_s', float('nan')):.3g} events/s)")
-    return 0
+    return rc
 
 
 # --------------------------------------------------------------------------
@@ -225,9 +266,9 @@ def cmd_info(args):
     g = r.grid
     if g.kind == "cylinder":
         out.append(f"grid: cylinder R = {g.radius * 1e3:.4g} mm, {g.r_bins} x {g.z_bins} bins, "
-                   f"z in [{g.z_min * 1e3:.4g}, {g.z_max * 1e3:.4g}] mm")
+                   f"z in [{g.z_min * 1e3 + 0.0:.4g}, {g.z_max * 1e3 + 0.0:.4g}] mm")
     else:
-        out.append(f"grid: slab area {g.area:.4g} m^2, {g.z_bins} bins, z in [{g.z_min:.4g}, {g.z_max:.4g}] m")
+        out.append(f"grid: slab area {g.area:.4g} m^2, {g.z_bins} bins, z in [{g.z_min + 0.0:.4g}, {g.z_max + 0.0:.4g}] m")
     if r.counters:
         out.append("counters:")
         for k, v in r.counters.items():
@@ -296,9 +337,15 @@ def _add_plot(sub):
 
 
 def cmd_plot(args):
+    from pathlib import Path
+
+    from .errors import ValidationError
     from .io import read_run
     from .plots import plot_all
 
+    if Path(args.output).exists() and not Path(args.output).is_dir():
+        raise ValidationError("--output", args.output, "a directory for the figures (made if missing), "
+                                                       "but it is a file")
     rf = read_run(args.run)
     paths = plot_all(rf, args.output)
     for path in paths:
@@ -334,8 +381,10 @@ def _add_scene(sub):
 
 
 def cmd_scene(args):
+    from .io import check_output_path
     from .scene import paper_scene
 
+    check_output_path(args.output, "--output")
     scene = paper_scene(n1=args.n1, n2=args.n2, size_ratio=args.size_ratio, mass_ratio=args.mass_ratio,
                         d1=args.d1, density1=args.density1, radius=args.radius, frequency=args.frequency,
                         amplitude=args.amplitude, c=args.c, c_wall=args.c_wall, c_base=args.c_base,
@@ -418,13 +467,14 @@ def main(argv=None):
         if rest and rest[0] == "bench":
             return _forward_bench(rest[1:])
         parser = build_parser()
-        args = parser.parse_args(argv)
+        args = parser.parse_args(rest)
         if getattr(args, "func", None) is None:
             parser.print_help()
             return 0 if args.command is None else 2
         rc = args.func(args)
         return 0 if rc is None else int(rc)
-    except (GranularError, FileNotFoundError) as e:
+    except (GranularError, OSError) as e:
+        # (OSError: a missing file, a directory given as a file, no permission)
         if traceback:
             raise
         print(f"granular: error: {e}", file=sys.stderr)

@@ -41,10 +41,11 @@ import h5py
 import numpy as np
 
 from . import observables as obs
-from .errors import CorruptFileError
+from .errors import CorruptFileError, ValidationError
 from .sampling import Protocol, Results, Snapshots, SpeciesInfo, scene_from_toml_text
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "write_run", "read_run", "RunFile"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "write_run", "write_run_or_rescue", "check_output_path",
+           "read_run", "RunFile"]
 
 FORMAT = "granular-run"
 FORMAT_VERSION = 1
@@ -99,6 +100,56 @@ def _fsync_dir(directory):
         pass
     finally:
         os.close(fd)
+
+
+def check_output_path(path, field="output"):
+    """Check, before a long run, that a file can be written at ``path``: not
+    an existing directory, no file where a parent directory should be, and
+    the nearest existing parent writable.  Raises
+    :class:`~granular.errors.ValidationError` naming ``field``; returns the
+    path."""
+    p = Path(path)
+    if str(path) == "" or p.name in ("", ".", ".."):
+        raise ValidationError(field, str(path), "a file path (not empty, not a directory)")
+    if p.is_dir():
+        raise ValidationError(field, str(path), "a file path, but it is an existing directory",
+                              f"e.g. {p / 'run.h5'}")
+    parent = p.parent if str(p.parent) else Path(".")
+    for anc in [parent, *parent.parents]:
+        if anc.exists():
+            if not anc.is_dir():
+                raise ValidationError(field, str(path), f"a path in a directory, but {anc} is a file")
+            if not os.access(anc, os.W_OK | os.X_OK):
+                raise ValidationError(field, str(path), f"a writable location; {anc} is not writable")
+            break
+    return p
+
+
+def _rescue_path(path):
+    """Where a run that could not be written to ``path`` goes instead: the
+    current directory, else the temporary one."""
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S")
+    name = f"granular-rescued-{stamp}-{os.getpid()}-{Path(path).name or 'run'}"
+    if not name.endswith(".h5"):
+        name += ".h5"
+    for d in (Path.cwd(), Path(tempfile.gettempdir())):
+        if os.access(d, os.W_OK | os.X_OK):
+            return d / name
+    return Path(tempfile.gettempdir()) / name
+
+
+def write_run_or_rescue(path, results, **kwargs):
+    """:func:`write_run`, but a finished run is never lost: if ``path``
+    cannot be written (``OSError``), the run is written to a rescue file in
+    the current (else the temporary) directory.  Returns ``(written_path,
+    error)``, ``error`` the ``OSError`` that stopped the first write (None
+    if it succeeded)."""
+    try:
+        return write_run(path, results, **kwargs), None
+    except OSError as first:
+        rescue = _rescue_path(path)
+        write_run(rescue, results, **kwargs)
+        return rescue, first
 
 
 @contextlib.contextmanager

@@ -235,6 +235,20 @@ class Renderer:
         self.camera = camera
         self.cutaway = bool(cutaway) or camera == "cutaway"
         self.antialias = None if antialias == "none" else antialias
+        try:
+            _as_rgb(background)
+        except Exception:  # noqa: BLE001 - pyvista raises ValueError or TypeError
+            raise ValidationError("background", background,
+                                  "a colour name (e.g. 'white'), a hex string ('#ffffff') or an RGB triple") from None
+        if speed_range is not None:
+            try:
+                lo, hi = (float(v) for v in speed_range)
+                ok = math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ValidationError("speed_range", speed_range,
+                                      "(vmin, vmax) in m/s, finite, 0 <= vmin < vmax")
         self.background = background
         self.sphere_resolution = int(sphere_resolution)
         self.species_colors = tuple(_as_rgb(c) for c in (species_colors or SPECIES_COLORS))
@@ -597,9 +611,22 @@ def _circle(pv, R, z, half=False, n=96):
     return pv.lines_from_points(pts)
 
 
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+def _check_image_path(path):
+    """An image path ``path`` (checked before anything is rendered)."""
+    p = Path(path)
+    if p.is_dir() or p.suffix.lower() not in IMAGE_SUFFIXES:
+        raise ValidationError("image path", str(path),
+                              f"a file ending in one of {', '.join(IMAGE_SUFFIXES)}"
+                              + (" (it is a directory)" if p.is_dir() else ""))
+    return p
+
+
 def write_png(img, path):
     """Write an (H, W, 3) uint8 image as PNG (Pillow, or imageio, or VTK)."""
-    path = Path(path)
+    path = _check_image_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         from PIL import Image
@@ -614,6 +641,8 @@ def render_snapshot(positions, radii, species, *, container_radius=None, height=
                     velocities=None, base_height=0.0, time=None, base_phase=None, path=None,
                     **options):
     """One-shot render of a state; returns the (H, W, 3) image (and writes ``path``)."""
+    if path is not None:
+        _check_image_path(path)
     r = Renderer(container_radius, height, box=box, **options)
     try:
         return r.render(positions, radii, species, velocities, base_height, time, base_phase, path)
@@ -884,12 +913,17 @@ def _renderer_for(snaps, indices, height=None, container_radius=None, box=None, 
 
 def _select(n, frames=None, start=None, stop=None, stride=1):
     if frames is not None:
-        idx = [int(k) + (n if int(k) < 0 else 0) for k in np.atleast_1d(frames)]
+        idx = []
+        for k in np.atleast_1d(frames):
+            if not -n <= int(k) < n:
+                raise ValidationError("frame", int(k), f"must be in [{-n}, {n}) ({n} snapshots; "
+                                                       "negative counts from the end)")
+            idx.append(int(k) + (n if int(k) < 0 else 0))
     else:
-        idx = list(range(n))[slice(start, stop, stride or 1)]
-    for k in idx:
-        if not 0 <= k < n:
-            raise ValidationError("frame", k, f"must be in [0, {n})")
+        stride = 1 if stride is None else stride
+        if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
+            raise ValidationError("stride", stride, "a whole number >= 1")
+        idx = list(range(n))[slice(start, stop, int(stride))]
     if not idx:
         raise ValidationError("frames", (start, stop, stride), "select no snapshot")
     return idx
@@ -919,6 +953,8 @@ def render_movie(h5path, movie, *, fps=30, frames=None, start=None, stop=None, s
 
 def render_frame(h5path, k=-1, path=None, *, height=None, container_radius=None, box=None, **options):
     """Render snapshot ``k`` of a run file; returns the image (and writes ``path``)."""
+    if path is not None:
+        _check_image_path(path)
     with Snapshots(h5path) as snaps:
         idx = _select(len(snaps), [k])
         r = _renderer_for(snaps, idx, height, container_radius, box, **options)

@@ -11,9 +11,10 @@ The ``granular`` command registers it through :func:`add_parser`.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
-from .errors import GranularError
+from .errors import GranularError, ValidationError
 
 __all__ = ["add_parser", "configure_parser", "run", "main"]
 
@@ -78,6 +79,8 @@ def run(args):
         height=args.height, container_radius=args.radius,
     )
     if args.speed_max is not None:
+        if not (math.isfinite(args.speed_max) and args.speed_max > 0):
+            raise ValidationError("--speed-max", args.speed_max, "a speed > 0 in m/s")
         options["speed_range"] = (0.0, args.speed_max)
     if args.movie:
         n = render.render_movie(args.run, args.movie, fps=args.fps, start=args.start, stop=args.stop,

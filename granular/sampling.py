@@ -44,6 +44,13 @@ def _opt_positive(name):
     return check
 
 
+def _opt_nonneg(name):
+    def check(inst, attr, value):
+        if value is not None:
+            _nonneg(name)(inst, attr, value)
+    return check
+
+
 def _nonneg(name):
     def check(inst, attr, value):
         try:
@@ -77,7 +84,7 @@ class Protocol:
     sample_every: float = attrs.field(default=10.0, validator=_opt_positive("sample_every"))
     sample: float = attrs.field(default=24000.0, validator=_opt_positive("sample"))
     unit: str = attrs.field(default="collisions", validator=_unit_check)
-    equilibrate_time: float | None = attrs.field(default=None, validator=_opt_positive("equilibrate_time"))
+    equilibrate_time: float | None = attrs.field(default=None, validator=_opt_nonneg("equilibrate_time"))
     sample_every_time: float | None = attrs.field(default=None, validator=_opt_positive("sample_every_time"))
     sample_time: float | None = attrs.field(default=None, validator=_opt_positive("sample_time"))
 
@@ -479,6 +486,15 @@ class Sampler:
             grid = obs.Grid.from_scene(scene)
         self.grid = grid
         self.scene = scene
+        if snapshot_every is not None:
+            try:
+                ok = not isinstance(snapshot_every, bool) and math.isfinite(snapshot_every) \
+                    and snapshot_every > 0
+            except TypeError:
+                ok = False
+            if not ok:
+                raise ValidationError("snapshot_every", snapshot_every,
+                                      "a positive finite number (in the unit of sample_every) or None")
         self.snapshot_every = snapshot_every
         self.max_blocks = max_blocks
         self.species = _species_info(sim, scene)

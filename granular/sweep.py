@@ -620,10 +620,11 @@ def add_parser(subparsers):
 
 
 def run(args):
+    from .cli import _read_scene
     from .sampling import Protocol
     from .scene import Scene
 
-    base = Scene.from_toml(args.scene)
+    base = _read_scene(args.scene)
     points = [{}]
     proto_opts = {}
     if args.grid:

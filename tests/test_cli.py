@@ -215,3 +215,112 @@ def test_bench_refuses_an_unknown_benchmark(capsys):
     with pytest.raises(SystemExit):
         bench.main(["paperr"])
     assert "which = 'paperr' is not a benchmark" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------
+# what a long run could fail on at its end is checked before it starts
+
+
+def _small_scene(tmp_path):
+    scene = tmp_path / "s.toml"
+    assert cli.main(["scene", "paper", "--n1", "20", "--n2", "10", "--radius", "0.02",
+                     "-o", str(scene)]) == 0
+    return scene
+
+
+def _one_line_error(capsys, *needles):
+    err = capsys.readouterr().err
+    assert err.startswith("granular: error:") and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1, err
+    for text in needles:
+        assert text in err, (text, err)
+    return err
+
+
+def test_run_checks_the_output_path_before_simulating(tmp_path, capsys, monkeypatch):
+    import granular.sampling
+
+    scene = _small_scene(tmp_path)
+    called = []
+    monkeypatch.setattr(granular.sampling, "sample_run", lambda *a, **k: called.append(1))
+    (tmp_path / "adir").mkdir()
+    short = ["--equilibrate", "5", "--sample", "20", "--no-progress"]
+    assert cli.main(["run", str(scene), "-o", str(tmp_path / "adir")] + short) == 2
+    _one_line_error(capsys, "--output", "existing directory")
+    assert cli.main(["run", str(scene), "-o", str(scene / "run.h5")] + short) == 2
+    _one_line_error(capsys, "--output", "is a file")
+    assert cli.main(["run", str(scene), "-o", str(tmp_path / "r.h5"), "--checkpoint-file",
+                     str(tmp_path / "adir")] + short) == 2
+    _one_line_error(capsys, "--checkpoint-file")
+    for bad in ("nan", "inf", "0", "-1"):
+        assert cli.main(["run", str(scene), "-o", str(tmp_path / "r.h5"),
+                         f"--snapshots-every={bad}"] + short) == 2
+        _one_line_error(capsys, "--snapshots-every")
+    assert not called     # (no simulation ran)
+
+
+def test_run_seed_needs_a_random_initial_state(tmp_path, capsys):
+    from granular.scene import GivenInitial, Scene
+
+    s = Scene.from_toml(_small_scene(tmp_path))
+    given = tmp_path / "given.toml"
+    s.evolve(initial=GivenInitial(*s.initial_state())).to_toml(given)
+    assert cli.main(["run", str(given), "-o", str(tmp_path / "g.h5"), "--seed", "3",
+                     "--equilibrate", "5", "--sample", "20", "--no-progress"]) == 2
+    _one_line_error(capsys, "--seed", "GivenInitial")
+
+
+def test_a_run_that_cannot_be_written_is_rescued(tmp_path, capsys, monkeypatch):
+    import granular.io
+
+    scene = _small_scene(tmp_path)
+    real = granular.io.write_run
+    target = tmp_path / "run.h5"
+
+    def failing(path, results, **kw):
+        if str(path) == str(target):
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path, results, **kw)
+
+    monkeypatch.setattr(granular.io, "write_run", failing)
+    monkeypatch.chdir(tmp_path)
+    rc = cli.main(["run", str(scene), "-o", str(target), "--equilibrate", "5", "--sample", "20",
+                   "--no-progress"])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "could not write" in err and "saved to" in err
+    rescued = list(tmp_path.glob("granular-rescued-*run.h5"))
+    assert len(rescued) == 1 and not target.exists()
+    assert read_run(rescued[0]).results.n_samples == 2
+
+
+def test_unreadable_inputs_are_one_line_errors(tmp_path, run_file, capsys):
+    (tmp_path / "adir").mkdir()
+    bad = tmp_path / "nonutf.toml"
+    bad.write_bytes(b"\xff\xfe bad")
+    assert cli.main(["run", str(tmp_path / "adir"), "-o", str(tmp_path / "x.h5")]) == 2
+    _one_line_error(capsys, "scene", "directory")
+    assert cli.main(["run", str(bad), "-o", str(tmp_path / "x.h5")]) == 2
+    _one_line_error(capsys, "UTF-8")
+    assert cli.main(["scene", "paper", "-o", str(tmp_path / "adir")]) == 2
+    _one_line_error(capsys, "--output")
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert cli.main(["plot", str(run_file), "-o", str(afile)]) == 2
+    _one_line_error(capsys, "--output", "is a file")
+    # --traceback is taken anywhere on the line
+    with pytest.raises(Exception):
+        cli.main(["plot", str(run_file), "-o", str(afile), "--traceback"])
+
+
+def test_render_options_are_checked(run_file, tmp_path, capsys):
+    pytest.importorskip("pyvista")
+    (tmp_path / "adir").mkdir()
+    cases = [(["--frame", "-99", "-o", str(tmp_path / "a.png")], "frame = -99"),
+             (["--frame", "0", "-o", str(tmp_path / "adir")], "image path"),
+             (["--frame", "0", "-o", str(tmp_path / "a.png"), "--background", "notacolour"], "background"),
+             (["--frame", "0", "-o", str(tmp_path / "a.png"), "--speed-max", "-1"], "--speed-max"),
+             (["--movie", str(tmp_path / "m.gif"), "--stride", "0"], "stride")]
+    for extra, needle in cases:
+        assert cli.main(["render", str(run_file)] + extra + ["--no-progress"]) == 2, extra
+        _one_line_error(capsys, needle)
