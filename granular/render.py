@@ -237,6 +237,8 @@ class Renderer:
         self.antialias = None if antialias == "none" else antialias
         try:
             _as_rgb(background)
+        except RenderUnavailableError:
+            raise
         except Exception:  # noqa: BLE001 - pyvista raises ValueError or TypeError
             raise ValidationError("background", background,
                                   "a colour name (e.g. 'white'), a hex string ('#ffffff') or an RGB triple") from None
