@@ -39,6 +39,9 @@ _LAZY = {
     "ViscoelasticRestitution": "rules", "TCModel": "rules", "ElasticBelow": "rules",
 }
 
+#: the public API (``from granular import *``): the error classes and every lazy name
+__all__ = ["GranularError", "ValidationError", "CollapseError", "CorruptFileError", *_LAZY]
+
 
 def __getattr__(name):
     module = _LAZY.get(name)

@@ -10,6 +10,7 @@ the boundary by ``attach(gravity)`` (``self.gravity``, ``self.gz``...).
 An optional ``may_touch(lo, hi, radius)`` tells which cells of the grid a
 sphere can touch the boundary from; the event loop predicts the boundary's
 contacts only there (the built-in boundaries all have one).
+Boundaries compare equal (and hash) by class and ``to_dict()``.
 """
 
 import math

@@ -25,7 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .errors import CorruptFileError, GranularError
+from .errors import CorruptFileError, GranularError, ValidationError
 
 __all__ = ["save_checkpoint", "load_checkpoint", "load_sampling_checkpoint", "Checkpointer",
            "Interrupted", "FORMAT"]
@@ -120,7 +120,14 @@ def _load(path, want_sampler=False):
     if isinstance(text, bytes):
         text = text.decode()
     scene = scene_from_toml_text(text)
-    return Simulation.from_state(scene, state), sampler
+    # the scene was saved with the state: its digests, from the version that
+    # wrote the file, need not match this version's serialisation
+    state.pop("scene_digest", None)
+    try:
+        sim = Simulation.from_state(scene, state)
+    except ValidationError as e:
+        raise CorruptFileError(f"{path}: the state does not belong to the file's scene ({e})") from e
+    return sim, sampler
 
 
 class Checkpointer:

@@ -7,54 +7,99 @@ paper's Table I and Figs. 7 and 10:
 
 * collisions per second per particle of a:  count[kind, a, b] / (n_a * time)
 * mean energy change <Delta E_a>_b:          energy[kind, a, b] / count[kind, a, b]
+
+The engine's :class:`Ledger` and :class:`granular.observables.LedgerData`
+(``Results.ledger``, run files) share these methods (:class:`LedgerBase`).
 """
 
 from __future__ import annotations
 
-import numpy as np
-import attrs
+import operator
 
-__all__ = ["Ledger", "KINDS", "PAIR", "WALL", "BASE", "WALL_STABILISER", "BASE_STABILISER"]
+import attrs
+import numpy as np
+
+from .errors import ValidationError
+
+__all__ = ["Ledger", "LedgerBase", "KINDS", "PAIR", "WALL", "BASE", "WALL_STABILISER", "BASE_STABILISER"]
 
 KINDS = ("pair", "wall", "base", "wall_stabiliser", "base_stabiliser")
 PAIR, WALL, BASE, WALL_STABILISER, BASE_STABILISER = range(5)
 
 
+def _index(value):
+    """``value`` as a Python int if it is an integer (not a bool), else None."""
+    if isinstance(value, (bool, np.bool_)):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
+
 def _kind(kind) -> int:
+    """The index of a kind given by name ("pair") or by integer (PAIR)."""
     if isinstance(kind, str):
-        try:
+        if kind in KINDS:
             return KINDS.index(kind)
-        except ValueError:
-            raise ValueError(f"kind = {kind!r} is invalid: one of {KINDS}") from None
-    return int(kind)
+    else:
+        k = _index(kind)
+        if k is not None and 0 <= k < len(KINDS):
+            return k
+    raise ValidationError("kind", kind, f"one of {KINDS} or its index 0 to {len(KINDS) - 1}")
 
 
-@attrs.define(eq=False)
-class Ledger:
-    """Counts and energy sums of impacts, shape (5 kinds, S, S).
+class LedgerBase:
+    """What every ledger offers: :class:`Ledger` (the engine's) and
+    :class:`granular.observables.LedgerData` (results, files) alike.
 
-    ``time`` is the simulated time covered; ``counts_per_species`` the number
-    of particles of each species (for rates per particle).
+    Subclasses hold ``count``, ``energy`` (5 kinds, S, S), ``time`` and the
+    particles per species (``_per_species()``, None if unknown), and build
+    new instances with ``_with(count, energy, time)``.  A ``kind`` is a name
+    of :data:`KINDS` or its index; species are indices 0 to S - 1.
     """
 
-    count: np.ndarray
-    energy: np.ndarray
-    time: float
-    counts_per_species: tuple[int, ...]
-
     kinds = KINDS
+    __hash__ = None
+    _per_species_name = "counts_per_species"
+
+    def _per_species(self):
+        raise NotImplementedError
+
+    def _with(self, count, energy, time):
+        raise NotImplementedError
 
     @property
     def n_species(self) -> int:
         return self.count.shape[1]
 
-    def copy(self) -> "Ledger":
-        return Ledger(self.count.copy(), self.energy.copy(), self.time, self.counts_per_species)
+    def _species(self, name, value) -> int:
+        a = _index(value)
+        S = self.n_species
+        if a is None or not 0 <= a < S:
+            raise ValidationError(name, value, f"a species index from 0 to {S - 1}")
+        return a
 
-    def __sub__(self, other: "Ledger") -> "Ledger":
+    def _n(self, a: int) -> int:
+        n = self._per_species()
+        if n is None:
+            raise ValidationError(f"{type(self).__name__}.{self._per_species_name}", None,
+                                  "the particles of each species, needed for per-particle rates")
+        return int(n[a])
+
+    def copy(self):
+        return self._with(self.count.copy(), self.energy.copy(), self.time)
+
+    def __sub__(self, other):
         """The impacts booked between two snapshots of the same run."""
-        return Ledger(self.count - other.count, self.energy - other.energy,
-                      self.time - other.time, self.counts_per_species)
+        return self._with(self.count - np.asarray(other.count), self.energy - np.asarray(other.energy),
+                          self.time - float(other.time))
+
+    def __eq__(self, other):
+        if not isinstance(other, LedgerBase):
+            return NotImplemented
+        return (np.array_equal(self.count, other.count) and np.array_equal(self.energy, other.energy)
+                and self.time == other.time)
 
     def total(self, kind) -> int:
         """Number of impacts of a kind (a pair collision counts once)."""
@@ -62,27 +107,33 @@ class Ledger:
         n = int(self.count[k].sum())
         return n // 2 if k == PAIR else n
 
+    def _count_energy(self, k, a, b):
+        if k != PAIR:      # a boundary's partner is the particle itself: b is not used
+            return self.count[k, a, a], self.energy[k, a, a]
+        if b is None:
+            return self.count[k, a].sum(), self.energy[k, a].sum()
+        return self.count[k, a, b], self.energy[k, a, b]
+
+    def _args(self, kind, a, b):
+        k = _kind(kind)
+        a = self._species("a", a)
+        b = None if b is None else self._species("b", b)
+        return k, a, b
+
     def rate(self, kind, a: int, b: int | None = None) -> float:
         """Impacts per second per particle of species a (with partner b for pairs;
-        b = None sums over partners)."""
-        k = _kind(kind)
-        c = self.count[k, a].sum() if (b is None or k != PAIR) else self.count[k, a, b]
-        if k != PAIR:
-            c = self.count[k, a, a]
-        n = self.counts_per_species[a]
+        b = None sums over partners; boundary kinds ignore b)."""
+        k, a, b = self._args(kind, a, b)
+        c, _ = self._count_energy(k, a, b)
+        n = self._n(a)
         if self.time <= 0 or n == 0:
             return float("nan")
         return float(c) / (n * self.time)
 
     def mean_energy(self, kind, a: int, b: int | None = None) -> float:
         """<Delta E_a>_b per impact (J); nan when there was none."""
-        k = _kind(kind)
-        if k != PAIR:
-            c, e = self.count[k, a, a], self.energy[k, a, a]
-        elif b is None:
-            c, e = self.count[k, a].sum(), self.energy[k, a].sum()
-        else:
-            c, e = self.count[k, a, b], self.energy[k, a, b]
+        k, a, b = self._args(kind, a, b)
+        c, e = self._count_energy(k, a, b)
         return float(e) / float(c) if c else float("nan")
 
     def injected(self) -> float:
@@ -99,26 +150,60 @@ class Ledger:
         return float(self.energy.sum())
 
     def to_dict(self) -> dict:
-        return {"count": self.count.tolist(), "energy": self.energy.tolist(), "time": self.time,
-                "counts_per_species": list(self.counts_per_species)}
+        n = self._per_species()
+        return {"count": np.asarray(self.count).tolist(), "energy": np.asarray(self.energy).tolist(),
+                "time": float(self.time), "kinds": list(self.kinds),
+                "counts_per_species": None if n is None else [int(x) for x in n]}
 
-    @classmethod
-    def from_dict(cls, d) -> "Ledger":
-        return cls(np.array(d["count"], dtype=np.int64), np.array(d["energy"], dtype=float),
-                   float(d["time"]), tuple(int(x) for x in d["counts_per_species"]))
+    @staticmethod
+    def _dict_args(d):
+        n = d.get("counts_per_species", d.get("n_per_species"))
+        return (np.array(d["count"], dtype=np.int64), np.array(d["energy"], dtype=float), float(d["time"]),
+                None if n is None else tuple(int(x) for x in n))
 
     def table(self) -> str:
         """Rates (1/s per particle) and mean energy changes (J) as text."""
         lines = [f"{'kind':<16}{'a':>3}{'b':>3}{'count':>12}{'rate/particle':>16}{'<dE_a>_b':>14}"]
         S = self.n_species
+        per = self._per_species()
         for k, name in enumerate(KINDS):
             for a in range(S):
                 partners = range(S) if k == PAIR else [a]
                 for b in partners:
-                    c = self.count[k, a, b]
+                    c = int(self.count[k, a, b])
                     if c == 0:
                         continue
-                    rate = c / (self.counts_per_species[a] * self.time) if self.time > 0 else float("nan")
+                    n = 0 if per is None else int(per[a])
+                    rate = c / (n * self.time) if self.time > 0 and n > 0 else float("nan")
                     lines.append(f"{name:<16}{a + 1:>3}{(b + 1) if k == PAIR else '-':>3}{c:>12d}"
                                  f"{rate:>16.4g}{self.energy[k, a, b] / c:>14.4g}")
         return "\n".join(lines)
+
+
+@attrs.define(eq=False)
+class Ledger(LedgerBase):
+    """Counts and energy sums of impacts, shape (5 kinds, S, S).
+
+    ``time`` is the simulated time covered; ``counts_per_species`` the number
+    of particles of each species (for rates per particle).
+    """
+
+    count: np.ndarray
+    energy: np.ndarray
+    time: float
+    counts_per_species: tuple[int, ...]
+
+    def _per_species(self):
+        return self.counts_per_species
+
+    def _with(self, count, energy, time):
+        return Ledger(count, energy, time, self.counts_per_species)
+
+    @property
+    def n_per_species(self):
+        """The particles of each species (the name :class:`LedgerData` uses)."""
+        return self.counts_per_species
+
+    @classmethod
+    def from_dict(cls, d) -> "Ledger":
+        return cls(*cls._dict_args(d))

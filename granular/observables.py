@@ -49,6 +49,8 @@ import attrs
 import numpy as np
 
 from .errors import GranularError, ValidationError
+# collision kinds (the integers of docs/architecture.md), shared with the engine's ledger
+from .ledger import BASE, BASE_STABILISER, KINDS, PAIR, WALL, WALL_STABILISER, LedgerBase
 
 __all__ = [
     "PAIR", "WALL", "BASE", "WALL_STABILISER", "BASE_STABILISER", "KINDS",
@@ -58,10 +60,6 @@ __all__ = [
     "eq7_energy_change", "eq8_total_energy_change", "eq7_matrix",
     "Eq9Fit", "eq9_fit", "table_i_rates",
 ]
-
-# collision kinds (the integers of docs/architecture.md)
-PAIR, WALL, BASE, WALL_STABILISER, BASE_STABILISER = range(5)
-KINDS = ("pair", "wall", "base", "wall_stabiliser", "base_stabiliser")
 
 
 class NoDataError(GranularError, RuntimeError):
@@ -856,12 +854,13 @@ class CollisionStatistics(_Accumulator):
 
 
 @attrs.define(eq=False)
-class LedgerData:
-    """A plain copy of a ledger (the engine's ``Ledger`` or one read from a file).
+class LedgerData(LedgerBase):
+    """A plain copy of a ledger (the engine's ``Ledger`` or one read from a file),
+    with the methods of :class:`granular.Ledger` (:class:`~granular.ledger.LedgerBase`).
 
     ``count`` / ``energy`` are (5, S, S) arrays indexed [kind, a, b]; ``time``
     the simulated seconds covered; ``n_per_species`` the particle numbers
-    (for per-particle rates).
+    (for per-particle rates; None if unknown).
     """
 
     count: np.ndarray = attrs.field(converter=lambda x: np.array(x, dtype=np.int64))
@@ -870,50 +869,33 @@ class LedgerData:
     n_per_species: np.ndarray | None = None
     kinds: tuple = KINDS
 
+    _per_species_name = "n_per_species"
+
     @classmethod
     def from_ledger(cls, ledger, n_per_species=None):
-        """Copy of any object with ``.count``, ``.energy``, ``.time``."""
+        """Copy of any object with ``.count``, ``.energy``, ``.time`` (and the
+        particles per species from ``n_per_species`` or the ledger's own)."""
+        if n_per_species is None:
+            n_per_species = getattr(ledger, "n_per_species", None)
         return cls(np.asarray(ledger.count), np.asarray(ledger.energy), float(ledger.time),
                    None if n_per_species is None else np.asarray(n_per_species))
 
-    def copy(self):
-        return LedgerData(self.count.copy(), self.energy.copy(), self.time,
+    @classmethod
+    def from_dict(cls, d):
+        return cls(*cls._dict_args(d))
+
+    def _per_species(self):
+        return self.n_per_species
+
+    def _with(self, count, energy, time):
+        return LedgerData(count, energy, time,
                           None if self.n_per_species is None else np.array(self.n_per_species))
 
-    def __sub__(self, other):
-        return LedgerData(self.count - np.asarray(other.count), self.energy - np.asarray(other.energy),
-                          self.time - float(other.time), self.n_per_species)
-
-    def __eq__(self, other):
-        if not isinstance(other, LedgerData):
-            return NotImplemented
-        return (np.array_equal(self.count, other.count) and np.array_equal(self.energy, other.energy)
-                and self.time == other.time)
-
     @property
-    def n_species(self):
-        return self.count.shape[1]
-
-    def _n(self, a):
-        if self.n_per_species is None:
-            raise ValidationError("LedgerData.n_per_species", None, "needed for per-particle rates")
-        return float(self.n_per_species[a])
-
-    def rate(self, kind, a, b=None):
-        """Collisions per second of one particle of a (with partners b; None = all)."""
-        c = self.count[kind, a].sum() if b is None else self.count[kind, a, b]
-        return float(c) / (self._n(a) * self.time) if self.time > 0 else float("nan")
-
-    def mean_energy(self, kind, a, b=None):
-        """<Delta E_a>_b per collision of the kind (b None = all partners)."""
-        c = self.count[kind, a].sum() if b is None else self.count[kind, a, b]
-        e = self.energy[kind, a].sum() if b is None else self.energy[kind, a, b]
-        return float(e) / float(c) if c else float("nan")
-
-    def to_dict(self):
-        return {"count": self.count.tolist(), "energy": self.energy.tolist(), "time": self.time,
-                "kinds": list(self.kinds),
-                "n_per_species": None if self.n_per_species is None else list(map(int, self.n_per_species))}
+    def counts_per_species(self):
+        """The particles of each species (the name :class:`granular.Ledger` uses)."""
+        n = self.n_per_species
+        return None if n is None else tuple(int(x) for x in n)
 
 
 def table_i_rates(rate):

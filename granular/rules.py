@@ -4,6 +4,9 @@
 by overriding ``restitution(kind, i, j, species_i, species_j, normal_speed,
 time) -> c`` (kind: 0 pair, 1 wall, 2 base; j = -1 for a boundary), or in
 Cython against ``granular_ext/_rules.pxd`` overriding ``c_restitution``.
+A rule with per-species tables returns them from ``species_table()``, so a
+:class:`granular.Scene` with more species is rejected when it is built.
+Rules compare equal (and hash) by class and ``to_dict()``.
 
 Built in: :class:`ConstantRestitution` (the paper), :class:`ViscoelasticRestitution`
 (velocity dependent), :class:`TCModel` (Luding & McNamara) and

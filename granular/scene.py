@@ -41,6 +41,7 @@ import importlib
 import json
 import math
 import numbers
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Callable, ClassVar, Literal
@@ -207,13 +208,24 @@ def _is_seq(value: Any) -> bool:
 def _unit_tuple(field: str) -> Callable[[Any], tuple[float, ...]]:
     def conv(value: Any) -> tuple[float, ...]:
         if not _is_seq(value) or len(value) == 0:
-            raise _err(field, value, "a non-empty list with one coefficient in [0, 1] per species")
+            raise _err(field, value, _PER_SPECIES)
         return tuple(_unit(f"{field}[{i}]", v) for i, v in enumerate(value))
     return conv
 
 
+def _allowed(text: str) -> dict:
+    """attrs metadata of a required field: what is allowed (for "missing" errors)."""
+    return {"allowed": text}
+
+
+_PAIR_ALLOWED = "a symmetric S x S matrix of coefficients in [0, 1] (one row and column per species)"
+_PER_SPECIES = "a non-empty list with one coefficient in [0, 1] per species"
+_LENGTHS_ALLOWED = "3 box lengths (Lx, Ly, Lz) > 0 in metres"
+_N3_ALLOWED = "an (N, 3) array of finite numbers"
+
+
 def _pair_matrix(value: Any) -> tuple[tuple[float, ...], ...]:
-    allowed = "a symmetric S x S matrix of coefficients in [0, 1] (one row and column per species)"
+    allowed = _PAIR_ALLOWED
     if not _is_seq(value) or len(value) == 0 or not all(_is_seq(row) for row in value):
         raise _err("pair", value, allowed)
     s = len(value)
@@ -234,7 +246,7 @@ def _vector3(field: str) -> Callable[[Any], tuple[float, float, float]]:
 
 def _lengths3(value: Any) -> tuple[float, float, float]:
     if not _is_seq(value) or len(value) != 3:
-        raise _err("lengths", value, "3 box lengths (Lx, Ly, Lz) > 0 in metres")
+        raise _err("lengths", value, _LENGTHS_ALLOWED)
     return tuple(_positive(f"lengths[{i}]")(v) for i, v in enumerate(value))  # type: ignore[return-value]
 
 
@@ -334,16 +346,35 @@ def _plain(value: Any, where: str) -> Any:
     raise _err(where, _short(value), "a value TOML can store (number, bool, string, list, table; not None)")
 
 
+def _hint(e: ValidationError) -> str | None:
+    """The hint of ``e`` (the text in parentheses after what is allowed)."""
+    if getattr(e, "hint", None) is not None:
+        return e.hint  # type: ignore[attr-defined]
+    head, msg = f"{e.field} = {e.value!r} is invalid: {e.allowed} (", str(e)
+    return msg[len(head):-1] if msg.startswith(head) and msg.endswith(")") else None
+
+
+def _unknown_key(field: str, key: Any, value: Any, valid: Sequence[str], cls_name: str) -> ValidationError:
+    hint = _suggest(str(key), valid)
+    e = ValidationError(field, _short(value), f"unknown key in {cls_name}; valid keys: {', '.join(sorted(valid))}",
+                        hint)
+    e.hint = hint  # type: ignore[attr-defined]
+    return e
+
+
+def _missing(field: str, allowed: str) -> ValidationError:
+    """The error of a required key absent from a table."""
+    e = ValidationError(field, None, f"a required key: {allowed}", "missing")
+    e.hint = "missing"  # type: ignore[attr-defined]
+    return e
+
+
 def _check_keys(d: Any, path: str, valid: Sequence[str], cls_name: str) -> None:
     if not isinstance(d, Mapping):
         raise ValidationError(path or "scene", _short(d), f"a table (dict) describing a {cls_name}")
     for key in d:
         if key not in valid:
-            field = f"{path}.{key}" if path else str(key)
-            e = ValidationError(field, _short(d[key]),
-                                f"unknown key in {cls_name}; valid keys: {', '.join(sorted(valid))}",
-                                _suggest(str(key), valid))
-            raise e
+            raise _unknown_key(f"{path}.{key}" if path else str(key), key, d[key], valid, cls_name)
 
 
 def _import_path(path: str, where: str) -> Any:
@@ -374,7 +405,11 @@ def _ext_to_dict(obj: Any, where: str) -> dict:
     if "<locals>" in cls.__qualname__ or cls.__module__ == "__main__":
         raise ValidationError(where, _short(obj), "an instance of a class importable by path",
                               f"{qual} cannot be imported again; define it in a module")
-    d = to_dict()
+    try:
+        d = to_dict()
+    except NotImplementedError:
+        raise ValidationError(where, _short(obj), "an object with a to_dict() method and a from_dict() "
+                              "classmethod, to be serialisable", f"{qual}.to_dict() is not implemented") from None
     if not isinstance(d, Mapping):
         raise ValidationError(where, _short(obj), "to_dict() must return a dict")
     out = {"class": qual}
@@ -393,7 +428,16 @@ def _ext_from_dict(d: Any, where: str) -> Any:
     if not callable(from_dict):
         raise ValidationError(f"{where}.class", d["class"], "a class with a from_dict() classmethod")
     rest = {k: v for k, v in d.items() if k != "class"}
-    return from_dict(rest)
+    try:
+        return from_dict(rest)
+    except ValidationError as e:  # fields relative to the object (``.rel``) go under ``where``
+        rel = getattr(e, "rel", e.field)
+        new = ValidationError(f"{where}.{rel}", e.value, e.allowed, _hint(e))
+        new.hint, new.rel = _hint(e), new.field  # type: ignore[attr-defined]
+        raise new from None
+    except (TypeError, ValueError, KeyError, IndexError) as e:  # a from_dict() that does not validate
+        raise ValidationError(where, _short(rest), f"parameters that {d['class']}.from_dict() accepts",
+                              f"{type(e).__name__}: {e}") from None
 
 
 class _Serial:
@@ -427,6 +471,9 @@ class _Serial:
         typ = d.get("type", cls.__name__)
         if typ != cls.__name__:
             raise ValidationError(f"{path}.type", typ, f"{cls.__name__!r}")
+        for a in attrs.fields(cls):
+            if a.default is attrs.NOTHING and a.alias not in d:
+                raise _missing(f"{path}.{a.alias}", a.metadata.get("allowed", "a value"))
         kwargs = {k: v for k, v in d.items() if k != "type"}
         with _prefixed(path):
             return cls(**kwargs)
@@ -442,11 +489,12 @@ class Species(_Serial):
 
     Give exactly one of ``mass`` (kg) or ``density`` (kg/m^3); ``.mass`` is the
     particle mass either way (density * pi d^3 / 6, the v_alpha of Eq. 5).
+    The derived radius, volume and mass must be finite and > 0 (no underflow).
     """
 
-    name: str = attrs.field(converter=_name)
-    diameter: float = attrs.field(converter=_positive("diameter"))
-    count: int = attrs.field(converter=_integer("count", 0))
+    name: str = attrs.field(converter=_name, metadata=_allowed("a non-empty string"))
+    diameter: float = attrs.field(converter=_positive("diameter"), metadata=_allowed("a number > 0 in metres"))
+    count: int = attrs.field(converter=_integer("count", 0), metadata=_allowed("an integer >= 0"))
     _mass: float | None = attrs.field(default=None, alias="mass", converter=_optional(_positive("mass")))
     density: float | None = attrs.field(default=None, converter=_optional(_positive("density")))
 
@@ -459,6 +507,22 @@ class Species(_Serial):
                        {"mass": self._mass, "density": self.density},
                        "exactly one of mass (kg) or density (kg/m^3)",
                        "both were given" if both else "neither was given")
+        d = self.diameter
+        if not self.radius > 0.0:
+            raise _err("diameter", d, "a diameter whose radius d / 2 is > 0", "d / 2 rounds to 0")
+        try:
+            volume = self.volume
+        except OverflowError:
+            volume = math.inf
+        if not math.isfinite(volume):
+            raise _err("diameter", d, "a diameter whose volume pi d^3 / 6 is finite",
+                       "pi d^3 / 6 overflows")
+        if self._mass is None:
+            mass = self.density * volume  # type: ignore[operator]
+            if not (math.isfinite(mass) and mass > 0.0):
+                raise _err("density", self.density,
+                           "a density whose mass density * pi d^3 / 6 is finite and > 0",
+                           f"the mass is {mass!r} kg with diameter {d!r} m")
 
     @property
     def mass(self) -> float:
@@ -495,9 +559,9 @@ class Restitution(_Serial):
     per species; ``base``: c_{alpha,b} per species.
     """
 
-    pair: tuple[tuple[float, ...], ...] = attrs.field(converter=_pair_matrix)
-    wall: tuple[float, ...] = attrs.field(converter=_unit_tuple("wall"))
-    base: tuple[float, ...] = attrs.field(converter=_unit_tuple("base"))
+    pair: tuple[tuple[float, ...], ...] = attrs.field(converter=_pair_matrix, metadata=_allowed(_PAIR_ALLOWED))
+    wall: tuple[float, ...] = attrs.field(converter=_unit_tuple("wall"), metadata=_allowed(_PER_SPECIES))
+    base: tuple[float, ...] = attrs.field(converter=_unit_tuple("base"), metadata=_allowed(_PER_SPECIES))
 
     def __attrs_post_init__(self) -> None:
         s = len(self.pair)
@@ -532,7 +596,7 @@ class Restitution(_Serial):
 class Cylinder(_Serial):
     """Infinitely tall vertical cylinder of radius ``radius`` (m), axis x = y = 0 (Fig. 1)."""
 
-    radius: float = attrs.field(converter=_positive("radius"))
+    radius: float = attrs.field(converter=_positive("radius"), metadata=_allowed("a number > 0 in metres"))
 
 
 @_report_as(None)
@@ -544,7 +608,7 @@ class Box(_Serial):
     the base when ``Scene.base`` is set (then z must not be periodic).
     """
 
-    lengths: tuple[float, float, float] = attrs.field(converter=_lengths3)
+    lengths: tuple[float, float, float] = attrs.field(converter=_lengths3, metadata=_allowed(_LENGTHS_ALLOWED))
     periodic: tuple[bool, bool, bool] = attrs.field(default=(True, True, True), converter=_bools3)
 
     @property
@@ -561,8 +625,8 @@ class SawtoothDrive(_Serial):
     base is at -A moving up.
     """
 
-    amplitude: float = attrs.field(converter=_positive("amplitude"))
-    frequency: float = attrs.field(converter=_positive("frequency"))
+    amplitude: float = attrs.field(converter=_positive("amplitude"), metadata=_allowed("a number > 0 in metres"))
+    frequency: float = attrs.field(converter=_positive("frequency"), metadata=_allowed("a number > 0 in Hz"))
     phase: float = attrs.field(default=0.0, converter=_phase)
 
     @property
@@ -577,8 +641,8 @@ class SinusoidalDrive(_Serial):
     """Sinusoidal base z_b = A sin(2 pi (nu t + phase)); ``tolerance`` (m) is the
     gap below which a closing sphere is declared in contact (root finding)."""
 
-    amplitude: float = attrs.field(converter=_positive("amplitude"))
-    frequency: float = attrs.field(converter=_positive("frequency"))
+    amplitude: float = attrs.field(converter=_positive("amplitude"), metadata=_allowed("a number > 0 in metres"))
+    frequency: float = attrs.field(converter=_positive("frequency"), metadata=_allowed("a number > 0 in Hz"))
     phase: float = attrs.field(default=0.0, converter=_phase)
     tolerance: float = attrs.field(default=1e-10, converter=_positive("tolerance"))
 
@@ -642,10 +706,15 @@ class RandomInitial(_Serial):
 @_report_as(None)
 @attrs.frozen(eq=False)
 class GivenInitial(_Serial):
-    """Explicit initial positions and velocities, (N, 3) float64, read-only, species-ordered."""
+    """Explicit initial positions and velocities, (N, 3) float64, read-only, species-ordered.
 
-    positions: np.ndarray = attrs.field(converter=_array_n3("positions"))
-    velocities: np.ndarray = attrs.field(converter=_array_n3("velocities"))
+    ``==`` and ``hash()`` compare values (0.0 equals -0.0, as for every float
+    field); ``Scene.digest()`` hashes the exact serialised values, so it may
+    tell such equal scenes apart (a cache key never shared by different bits).
+    """
+
+    positions: np.ndarray = attrs.field(converter=_array_n3("positions"), metadata=_allowed(_N3_ALLOWED))
+    velocities: np.ndarray = attrs.field(converter=_array_n3("velocities"), metadata=_allowed(_N3_ALLOWED))
 
     def __attrs_post_init__(self) -> None:
         if self.positions.shape != self.velocities.shape:
@@ -668,8 +737,8 @@ class GivenInitial(_Serial):
                 and np.array_equal(self.velocities, other.velocities))
 
     def __hash__(self) -> int:
-        h = hashlib.sha256(self.positions.tobytes())
-        h.update(self.velocities.tobytes())
+        h = hashlib.sha256((self.positions + 0.0).tobytes())  # + 0.0: -0.0 -> 0.0, as ==
+        h.update((self.velocities + 0.0).tobytes())
         return hash(h.digest())
 
     def __repr__(self) -> str:
@@ -716,6 +785,19 @@ def _tuple_of_objects(value: Any) -> tuple[Any, ...]:
     return tuple(value)
 
 
+def _is_instance(obj: Any, module: str, name: str) -> bool:
+    """isinstance(obj, module.name) for a compiled base class, without importing
+    it: if its module is not loaded, no instance of it exists."""
+    mod = sys.modules.get(module)
+    cls = getattr(mod, name, None) if mod is not None else None
+    return cls is not None and isinstance(obj, cls)
+
+
+def _type_name(obj: Any) -> str:
+    t = type(obj)
+    return t.__qualname__ if t.__module__ == "builtins" else f"{t.__module__}.{t.__qualname__}"
+
+
 def _instance(field: str, types: tuple[type, ...], optional: bool = False):
     names = " or ".join(t.__name__ for t in types) + (" or None" if optional else "")
 
@@ -732,8 +814,9 @@ def _instance(field: str, types: tuple[type, ...], optional: bool = False):
 class Scene:
     """A complete, validated system description (Sec. II of the paper).
 
-    ``rule``: a granular.CollisionRule, or None = constant restitution from
-    ``restitution``; ``boundaries``: extra user granular.Boundary instances.
+    ``rule``: a granular.CollisionRule (whose per-species tables cover every
+    species), or None = constant restitution from ``restitution``;
+    ``boundaries``: extra user granular.Boundary instances.
     """
 
     species: tuple[Species, ...] = attrs.field(converter=_tuple_of_species)
@@ -765,11 +848,7 @@ class Scene:
         r = self.restitution
         if r.n_species != S:
             raise _err("restitution.pair", r.pair, f"a {S} x {S} matrix (one row per species)")
-        if isinstance(self.rule, (str, bytes, numbers.Number, Mapping, list, tuple)):
-            raise _err("rule", _short(self.rule), "a granular.CollisionRule instance or None")
-        for i, b in enumerate(self.boundaries):
-            if b is None or isinstance(b, (str, bytes, numbers.Number, Mapping, list, tuple)):
-                raise _err(f"boundaries[{i}]", _short(b), "a granular.Boundary instance")
+        self._check_extensions()
         c = self.container
         dmax = self.max_diameter
         g = self.gravity
@@ -799,6 +878,25 @@ class Scene:
             self._check_given()
         else:
             self._check_random()
+
+    def _check_extensions(self) -> None:
+        """rule: a CollisionRule with tables for every species; boundaries: Boundary instances."""
+        rule = self.rule
+        if rule is not None:
+            if not _is_instance(rule, "granular_ext._rules", "CollisionRule"):
+                raise _err("rule", _short(rule), "a granular.CollisionRule instance or None",
+                           f"got an instance of {_type_name(rule)}")
+            table = rule.species_table()
+            S = self.n_species
+            if table is not None and table[2] < S:
+                name, values, k = table
+                raise _err(f"rule.{name}", _short(values),
+                           f"a table with a row for each of the scene's {S} species",
+                           f"{type(rule).__name__} has coefficients for {k} species, the scene has {S}")
+        for i, b in enumerate(self.boundaries):
+            if not _is_instance(b, "granular_ext._boundaries", "Boundary"):
+                raise _err(f"boundaries[{i}]", _short(b), "a granular.Boundary instance",
+                           f"got an instance of {_type_name(b)}")
 
     def _check_given(self) -> None:
         gi = self.initial
@@ -953,7 +1051,7 @@ class Scene:
     def _lattice_fits(self) -> bool:
         """Whether an FCC lattice of spacing > largest diameter has a site per particle."""
         lo, hi, periodic, rc = self._lattice_region()
-        found = _fcc_search(lo, hi, periodic, rc, self.n_particles, self.max_diameter)
+        found = _fcc_search_cached(lo, hi, periodic, rc, self.n_particles, self.max_diameter)
         return found is not None and found[1] > self.max_diameter * (1 + 1e-9)
 
     def _lattice_region(self):
@@ -996,6 +1094,13 @@ class Scene:
                            f"{self.max_diameter!r} would fill {eta_l:.3f} of the fill region "
                            f"(fill packing fraction {eta:.3f}); a lattice fails above ~{LATTICE_PLACEMENT_LIMIT}; "
                            "use fewer particles, a larger fill_height or container")
+            # (auto at eta <= RANDOM_PLACEMENT_LIMIT took the lattice only where it fits)
+            if (ini.placement == "lattice" or eta > RANDOM_PLACEMENT_LIMIT) and not self._lattice_fits():
+                raise _err("initial.placement", ini.placement,
+                           "a fill region that holds the particles on a lattice",
+                           f"no FCC lattice with spacing > {self.max_diameter!r} has {self.n_particles} "
+                           f"sites in the fill region (fill packing fraction {eta:.3f}); use fewer "
+                           "particles, a larger fill_height or container")
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Domain (lo(3,), hi(3,)) for the cell grid at t = 0.
@@ -1190,11 +1295,14 @@ class Scene:
         _check_keys(d, "", cls._KEYS, "Scene")
         if d.get("type", "Scene") != "Scene":
             raise ValidationError("type", d["type"], "'Scene'")
-        if d.get("format_version", FORMAT_VERSION) != FORMAT_VERSION:
-            raise ValidationError("format_version", d["format_version"], f"{FORMAT_VERSION}")
-        for key in ("species", "restitution", "container"):
+        fv = d.get("format_version", FORMAT_VERSION)
+        if isinstance(fv, (bool, np.bool_)) or not isinstance(fv, numbers.Integral) or fv != FORMAT_VERSION:
+            raise ValidationError("format_version", fv, f"the integer {FORMAT_VERSION} (the supported version)")
+        for key, allowed in (("species", "a non-empty list of species tables"),
+                             ("restitution", "a Restitution table"),
+                             ("container", "a Cylinder or Box table")):
             if key not in d:
-                raise ValidationError(key, None, "a required key", "missing")
+                raise _missing(key, allowed)
         sp = d["species"]
         if not isinstance(sp, list) or not sp:
             raise ValidationError("species", _short(sp), "a non-empty list of species tables")
@@ -1412,6 +1520,17 @@ def _fcc_search(lo, hi, periodic, rc, n, dmax):
     return best
 
 
+@functools.lru_cache(maxsize=32)
+def _fcc_search_key(lo, hi, periodic, rc, n, dmax):
+    return _fcc_search(np.array(lo), np.array(hi), periodic, rc, n, dmax)
+
+
+def _fcc_search_cached(lo, hi, periodic, rc, n, dmax):
+    """_fcc_search, memoised: Scene validation and initial_state() ask the same."""
+    return _fcc_search_key(tuple(map(float, lo)), tuple(map(float, hi)), tuple(map(bool, periodic)),
+                           None if rc is None else float(rc), int(n), float(dmax))
+
+
 def _fcc_grid(lo, hi, periodic, rc, m) -> np.ndarray:
     axes = [_axis(lo[a], hi[a], periodic[a], m[a])[0] for a in range(3)]
     i, j, k = np.meshgrid(np.arange(m[0]), np.arange(m[1]), np.arange(m[2]), indexing="ij")
@@ -1424,7 +1543,7 @@ def _fcc_grid(lo, hi, periodic, rc, m) -> np.ndarray:
 
 def _fcc_sites(lo, hi, periodic, rc, n, dmax, rng) -> np.ndarray | None:
     """>= n jittered FCC sites in the centre region, pairwise distance > dmax, or None."""
-    found = _fcc_search(lo, hi, periodic, rc, n, dmax)
+    found = _fcc_search_cached(lo, hi, periodic, rc, n, dmax)
     if found is None or found[1] <= dmax * (1 + 1e-9):
         return None
     m, nn = found

@@ -10,10 +10,14 @@ subclasses are detected here and routed through the generic path (one
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import math
+import numbers
 import time as _time
 import warnings
 from collections import Counter
+from collections.abc import Mapping
 
 import attrs
 import numpy as np
@@ -22,13 +26,14 @@ from granular_ext._loop import MAX_AXIS_CELLS
 
 from .errors import CollapseError, PythonPathWarning, ValidationError
 from .ledger import KINDS, Ledger
-from .scene import Box, Cylinder, SawtoothDrive, Scene, SinusoidalDrive, StaticBase, _overlapping_pairs
+from .scene import (Box, Cylinder, SawtoothDrive, Scene, SinusoidalDrive, StaticBase, _overlapping_pairs,
+                    _short)
 
 __all__ = ["Simulation", "RunStats", "ENGINE_VERSION"]
 
 #: version of the event loop's numerics: bump it whenever a change can alter
 #: trajectories, so that cached sweep results are recomputed
-ENGINE_VERSION = "0.1.0+loop14"
+ENGINE_VERSION = "0.1.0+loop15"
 #: events per call into the compiled loop: between calls Python handles
 #: signals (Ctrl-C, SIGTERM), progress callbacks and checkpoints
 CHUNK_EVENTS = 200_000
@@ -53,6 +58,111 @@ class RunStats:
     @property
     def collisions_per_s(self) -> float:
         return self.collisions / self.wall_seconds if self.wall_seconds > 0 else float("nan")
+
+
+#: parts of Scene.to_dict() a state does not depend on (the initial condition
+#: is replaced by the state's particles)
+_STATE_FREE_PARTS = ("type", "format_version", "initial")
+#: the digest of an absent part (JSON null)
+_ABSENT = hashlib.sha256(b"null").hexdigest()
+
+
+def _scene_digests(scene: Scene) -> dict | None:
+    """sha256 hex digest of each part of ``scene.to_dict()`` that a state
+    depends on ("base" and "rule" also when absent); None if the scene is
+    not serialisable."""
+    try:
+        d = scene.to_dict()
+        d.setdefault("base", None)
+        d.setdefault("rule", None)
+        return {k: hashlib.sha256(json.dumps(v, sort_keys=True, separators=(",", ":"),
+                                             allow_nan=False).encode("utf-8")).hexdigest()
+                for k, v in d.items() if k not in _STATE_FREE_PARTS}
+    except (ValidationError, TypeError, ValueError):
+        return None
+
+
+def _text(value) -> str:
+    """A string stored in a state (str, bytes or a 0-d NumPy string array)."""
+    v = np.asarray(value).item() if not isinstance(value, (str, bytes)) else value
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def _check_state(scene: Scene, state) -> tuple[np.ndarray, dict | None]:
+    """Check that ``state`` (from :meth:`Simulation.get_state`) belongs to
+    ``scene``: its particle count, species, radii and, when it records them,
+    the digests of the scene's parts.  Returns the state's masses in the
+    user's particle order (a state may set masses per particle) and the
+    scene's digests (None if not computed)."""
+    if not isinstance(state, Mapping):
+        raise ValidationError("state", _short(state), "a dict from Simulation.get_state()")
+    for key in ("P", "species", "mass"):
+        if key not in state:
+            raise ValidationError(f"state[{key!r}]", None, "an array of Simulation.get_state()",
+                                  "missing")
+    N = scene.n_particles
+    P = np.asarray(state["P"])
+    if P.ndim != 2 or P.shape[1] != 8:
+        raise ValidationError("state['P'].shape", P.shape, "(N, 8), as Simulation.get_state() gives")
+    if P.shape[0] != N:
+        raise ValidationError("state: number of particles", P.shape[0], f"{N}, the scene's",
+                              "the state was taken from another scene")
+    perm = np.asarray(state["perm"]) if "perm" in state else np.arange(N)
+    if perm.shape != (N,) or not np.array_equal(np.sort(perm), np.arange(N)):
+        raise ValidationError("state['perm']", _short(perm), f"a permutation of 0 to {N - 1}")
+
+    def user(name, arr):
+        a = np.asarray(arr)
+        if a.shape != (N,):
+            raise ValidationError(f"state[{name!r}].shape", a.shape, f"({N},), one value per particle")
+        out = np.empty_like(a)
+        out[perm] = a
+        return out
+
+    species = user("species", state["species"])
+    S = scene.n_species
+    bad = (species < 0) | (species >= S)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValidationError(f"state: species of particle {i}", int(species[i]),
+                              f"a species index from 0 to {S - 1} (the scene has {S} species)")
+    other = "the state was taken from another scene"
+    got = tuple(int(n) for n in np.bincount(species.astype(np.int64), minlength=S))
+    if got != tuple(scene.counts):
+        raise ValidationError("state: particles per species", got, f"{tuple(scene.counts)}, the scene's",
+                              other)
+    want = scene.species_of
+    if not np.array_equal(species, want):
+        i = int(np.flatnonzero(species != want)[0])
+        raise ValidationError(f"state: species of particle {i}", int(species[i]),
+                              f"{int(want[i])}, the scene's", other)
+    radii = user("P[:, 7]", P[:, 7])
+    want = scene.radii
+    bad = ~np.isclose(radii, want, rtol=1e-12, atol=0.0)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValidationError(f"state: radius of particle {i}", float(radii[i]),
+                              f"{float(want[i])!r}, the scene's", other)
+    masses = user("mass", state["mass"]).astype(float)
+    if not np.all(np.isfinite(masses) & (masses > 0)):
+        i = int(np.flatnonzero(~(np.isfinite(masses) & (masses > 0)))[0])
+        raise ValidationError(f"state: mass of particle {i}", float(masses[i]), "a finite number > 0")
+    recorded = state.get("scene_digest")
+    digests = _scene_digests(scene) if recorded is not None else None
+    if digests is not None:
+        if not isinstance(recorded, Mapping):
+            raise ValidationError("state['scene_digest']", _short(recorded),
+                                  "a dict of digests, as Simulation.get_state() gives")
+        diff = [k for k, v in recorded.items() if _text(v) != digests.get(k, _ABSENT)]
+        if diff:
+            raise ValidationError(", ".join(f"scene.{k}" for k in diff),
+                                  _short(getattr(scene, diff[0], None)) if len(diff) == 1 else
+                                  _short(tuple(getattr(scene, k, None) for k in diff)),
+                                  "as in the scene the state was taken from (the state records a "
+                                  "digest of each part of its scene, and these differ)",
+                                  "restore a state onto its own scene; to restore it anyway, delete "
+                                  "state['scene_digest']")
+    return masses, digests
 
 
 def _build_boundaries(scene: Scene) -> list:
@@ -164,18 +274,21 @@ class Simulation:
                                   f"at most {MAX_PARTICLES} particles in all (the event loop "
                                   "packs a particle index and an image code in 32 bits)")
         self.scene = scene
+        self._digests = None
+        masses = scene.masses
         if _state is not None:
+            state_masses, self._digests = _check_state(scene, _state)
             P = np.asarray(_state["P"])
             positions, velocities = P[:, 0:3], P[:, 3:6]
         else:
             positions, velocities = scene.initial_state()
-        self.species = scene.species_of.astype(np.int32)
-        self.radii = scene.radii
-        self.masses = scene.masses
+        self._species = scene.species_of.astype(np.int32)
+        self._radii = scene.radii
+        self._masses = masses
         self.n_species = scene.n_species
         self.counts = scene.counts
         g = np.asarray(scene.gravity, dtype=float)
-        self.gravity = g
+        self._gravity = g
 
         self.boundaries = _build_boundaries(scene)
         bpython = []
@@ -213,7 +326,7 @@ class Simulation:
         st = scene.stabilisers
         self._engine = Engine(
             np.ascontiguousarray(positions, dtype=float), np.ascontiguousarray(velocities, dtype=float),
-            self.radii, self.species, self.masses, g, self.boundaries, rule, rule_py, bpython,
+            self._radii, self._species, masses, g, self.boundaries, rule, rule_py, bpython,
             lo, size, n, periodic, box,
             float(st.wall_speed) if st.wall_speed is not None else 0.0,
             float(st.base_rest_speed) if st.base_rest_speed is not None else 0.0,
@@ -223,8 +336,9 @@ class Simulation:
         if _state is None:
             self._engine.seed_rate_reference(_natural_event_rate(scene, velocities))
         else:
-            self._engine.set_state({k: v for k, v in _state.items()
-                                    if k not in ("rule", "wall_seconds", "grid", "shell")})
+            own = ("rule", "wall_seconds", "grid", "shell", "scene_digest")     # (Python's keys)
+            self._engine.set_state({k: v for k, v in _state.items() if k not in own})
+            self._masses = state_masses
             if "rule" in _state and hasattr(self.rule, "set_state"):
                 self.rule.set_state(_state["rule"])
             self.wall_seconds = float(_state.get("wall_seconds", 0.0))
@@ -271,10 +385,22 @@ class Simulation:
         events (progress bars, checkpoints)."""
         if events is None and time is None and collisions_per_particle is None:
             raise ValidationError("run()", None, "at least one of events, time, collisions_per_particle")
-        for name, v in (("events", events), ("time", time),
-                        ("collisions_per_particle", collisions_per_particle)):
-            if v is not None and not (np.isfinite(v) and v >= 0):
-                raise ValidationError(name, v, "a finite number >= 0")
+        if events is not None and not (isinstance(events, numbers.Integral)
+                                       and not isinstance(events, (bool, np.bool_)) and events >= 0):
+            raise ValidationError("events", _short(events),
+                                  "an integer >= 0 (int or NumPy integer, not bool)")
+        for name, v in (("time", time), ("collisions_per_particle", collisions_per_particle)):
+            if v is not None and not (isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+                                      and math.isfinite(v) and v >= 0):
+                raise ValidationError(name, _short(v),
+                                      "a finite real number >= 0 (not bool, str or array)")
+        if callback is not None and not callable(callback):
+            raise ValidationError("callback", _short(callback),
+                                  "None or a callable taking the simulation")
+        # (Python numbers: a NumPy float32 would round the end time to float32)
+        time = float(time) if time is not None else None
+        if collisions_per_particle is not None:
+            collisions_per_particle = float(collisions_per_particle)
         eng = self._engine
         t_end = eng.t_now + time if time is not None else math.inf
         ev_left = int(events) if events is not None else -1
@@ -321,7 +447,8 @@ class Simulation:
     def _raise_collapse(self, status: int):
         eng = self._engine
         recent = Counter(eng.recent_particles()).most_common(6)
-        who = ", ".join(f"{p} (species {self.species[p] + 1}, {n} of the last 256 events)" for p, n in recent)
+        who = ", ".join(f"{p} (species {self._species[p] + 1}, {n} of the last 256 events)"
+                        for p, n in recent)
         what = {1: "a run of simultaneous zero-time events",
                 2: f"an event rate more than {eng.rate_factor:g} times its lowest so far or the "
                    "scene's own (N x the largest of the drive frequency, rms speed / diameter and "
@@ -357,6 +484,26 @@ class Simulation:
         return self._engine.velocities()
 
     @property
+    def species(self) -> np.ndarray:
+        """(N,) int32 species index per particle (a copy)."""
+        return self._species.copy()
+
+    @property
+    def radii(self) -> np.ndarray:
+        """(N,) particle radii (m, a copy)."""
+        return self._radii.copy()
+
+    @property
+    def masses(self) -> np.ndarray:
+        """(N,) particle masses (kg, a copy): the scene's, or the restored state's."""
+        return self._masses.copy()
+
+    @property
+    def gravity(self) -> np.ndarray:
+        """(3,) gravitational acceleration (m/s^2, a copy)."""
+        return self._gravity.copy()
+
+    @property
     def base_height(self) -> float:
         return float(self.base.height(self.time)) if self.base is not None else 0.0
 
@@ -374,11 +521,11 @@ class Simulation:
 
     def kinetic_energy(self) -> float:
         v = self.velocities
-        return float(0.5 * np.sum(self.masses * np.einsum("ij,ij->i", v, v)))
+        return float(0.5 * np.sum(self._masses * np.einsum("ij,ij->i", v, v)))
 
     def potential_energy(self) -> float:
         """-sum m g . x (J); zero without gravity."""
-        return float(-np.sum(self.masses * (self.positions @ self.gravity)))
+        return float(-np.sum(self._masses * (self.positions @ self._gravity)))
 
     @property
     def ledger(self) -> Ledger:
@@ -405,7 +552,8 @@ class Simulation:
         return self._coll_count() / max(1, self._engine.N)
 
     def get_state(self) -> dict:
-        """Everything needed to continue this run bit for bit (NumPy arrays)."""
+        """Everything needed to continue this run bit for bit (NumPy arrays),
+        and a digest of each part of the scene (checked by :meth:`from_state`)."""
         st = self._engine.get_state()
         if hasattr(self.rule, "get_state"):
             st["rule"] = self.rule.get_state()
@@ -414,11 +562,21 @@ class Simulation:
         st["grid"] = {"lo": np.array(self.grid["lo"], dtype=float),
                       "size": np.array(self.grid["size"], dtype=float),
                       "n": np.array(self.grid["n"], dtype=np.int64)}
+        if self._digests is None:
+            self._digests = _scene_digests(self.scene)
+        if self._digests is not None:       # (bytes: HDF5 stores them as they are)
+            st["scene_digest"] = {k: np.array(v.encode()) for k, v in self._digests.items()}
         return st
 
     @classmethod
     def from_state(cls, scene: Scene, state: dict) -> "Simulation":
-        """Rebuild a simulation of ``scene`` at a state from :meth:`get_state`."""
+        """Rebuild a simulation of ``scene`` at a state from :meth:`get_state`.
+
+        Raises :class:`~granular.errors.ValidationError` if the state belongs
+        to another scene: its particle count, species or radii differ, or
+        the digests it records of the scene's parts (all but the initial
+        condition) do.  The state's masses are kept (they may be set per
+        particle)."""
         return cls(scene, _state=state)
 
     # --------------------------------------------------------------- checking
@@ -428,7 +586,7 @@ class Simulation:
         outside a boundary, a coordinate is not finite, or the event
         calendar is not the one its candidate events define."""
         x = self.positions
-        r = self.radii
+        r = self._radii
         if not np.all(np.isfinite(x)) or not np.all(np.isfinite(self.velocities)):
             raise AssertionError("non-finite positions or velocities")
         pairs, dist, sigma = _overlapping_pairs(x, r, self.scene._periodic_lengths(), tolerance)

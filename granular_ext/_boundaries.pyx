@@ -15,9 +15,12 @@ the same loop through :func:`py_predict` / :func:`py_contact` (slower; the
 simulation warns once when it is attached).
 """
 
+import numbers
+
 import numpy as np
 cimport numpy as cnp
 from libc.math cimport sqrt, floor, sin, cos, fabs, INFINITY, M_PI, isfinite, fmax
+from libc.float cimport DBL_EPSILON
 
 from granular_ext._kinematics cimport first_contact
 
@@ -38,15 +41,106 @@ def _reconstruct(cls, base, args, state):
     return obj
 
 
-def _kind_value(kind):
+# -- validation and value semantics, shared with _rules.pyx -----------------
+
+def _invalid(owner, field, value, allowed, hint=None):
+    """A granular.errors.ValidationError for ``owner.field`` (``.rel`` = field,
+    the path within the object; imported late, as granular imports this module)."""
+    from granular.errors import ValidationError
+    e = ValidationError(f"{owner}.{field}" if owner else field, value, allowed, hint)
+    e.rel, e.hint = field, hint
+    return e
+
+
+def _number(owner, field, value, ok, allowed):
+    """float(value) if it is a real number (not a bool) with ok(float(value)),
+    else a ValidationError."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise _invalid(owner, field, value, allowed)
+    f = float(value)
+    if not (isfinite(f) and ok(f)):
+        raise _invalid(owner, field, value, allowed)
+    return f
+
+
+def _vector3(owner, field, value, allowed):
+    """(3,) float array of finite numbers, else a ValidationError."""
+    if isinstance(value, (str, bytes)) or (isinstance(value, (list, tuple))
+                                           and any(isinstance(x, (bool, np.bool_)) for x in value)):
+        raise _invalid(owner, field, value, allowed)
+    try:
+        a = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise _invalid(owner, field, value, allowed) from None
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise _invalid(owner, field, value, allowed)
+    return a
+
+
+def _params(cls, d, required, optional=()):
+    """``d`` (the table given to ``cls.from_dict``) as a dict, checked: every
+    key of ``required`` ({key: what is allowed}) present, no key outside
+    ``required`` and ``optional`` (a ValidationError names it)."""
+    from collections.abc import Mapping
+    from granular.scene import _missing, _unknown_key
+    name = cls.__name__
+    if not isinstance(d, Mapping):
+        raise _invalid("", name, d, f"a table (dict) of {name} parameters")
+    valid = [*required, *optional]
+    for key in d:
+        if key not in valid:
+            e = _unknown_key(f"{name}.{key}", key, d[key], valid, name)
+            e.rel = str(key)
+            raise e
+    for key, allowed in required.items():
+        if key not in d:
+            e = _missing(f"{name}.{key}", allowed)
+            e.rel = key
+            raise e
+    return dict(d)
+
+
+def _value_key(obj):
+    """(type, parameters) for == and hash(): to_dict() frozen into tuples, or
+    None where the class has no to_dict() (then identity)."""
+    try:
+        d = obj.to_dict()
+    except NotImplementedError:
+        return None
+    return (type(obj), _frozen(d))
+
+
+def _frozen(v):
+    if isinstance(v, dict):
+        return tuple(sorted((k, _frozen(x)) for k, x in v.items()))
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return tuple(_frozen(x) for x in v)
+    return v
+
+
+def _value_eq(a, b):
+    if a is b:
+        return True
+    if type(a) is not type(b):
+        return NotImplemented
+    ka = _value_key(a)
+    return ka is not None and ka == _value_key(b)
+
+
+def _value_hash(obj):
+    k = _value_key(obj)
+    return object.__hash__(obj) if k is None else hash(k)
+
+
+def _kind_value(owner, kind):
     if isinstance(kind, str):
         if kind not in ("wall", "base"):
-            raise ValueError(f"kind = {kind!r} is invalid: a boundary's kind is 'wall' or 'base'")
+            raise _invalid(owner, "kind", kind, "a boundary's kind, 'wall' or 'base'")
         return _KIND_OF_NAME[kind]
-    k = int(kind)
-    if k not in (KIND_WALL, KIND_BASE):
-        raise ValueError(f"kind = {kind!r} is invalid: a boundary's kind is 'wall' (1) or 'base' (2)")
-    return k
+    if isinstance(kind, (bool, np.bool_)) or not isinstance(kind, numbers.Integral) \
+            or int(kind) not in (KIND_WALL, KIND_BASE):
+        raise _invalid(owner, "kind", kind, "a boundary's kind, 'wall' (1) or 'base' (2)")
+    return int(kind)
 
 
 cdef class Boundary:
@@ -58,7 +152,7 @@ cdef class Boundary:
     """
 
     def __init__(self, kind="wall"):
-        self.kind = _kind_value(kind)
+        self.kind = _kind_value(type(self).__name__, kind)
         self.gx = self.gy = self.gz = 0.0
         self.has_gravity = False
 
@@ -144,6 +238,17 @@ cdef class Boundary:
     def to_dict(self):
         raise NotImplementedError
 
+    # value semantics: same class and same to_dict() (identity without one)
+    def __eq__(self, other):
+        return _value_eq(self, other)
+
+    def __ne__(self, other):
+        eq = _value_eq(self, other)
+        return eq if eq is NotImplemented else not eq
+
+    def __hash__(self):
+        return _value_hash(self)
+
 
 cdef double py_predict(Boundary b, double t, const double* x, const double* v,
                        double radius, int* recheck) except? -2.0:
@@ -196,11 +301,10 @@ cdef class CylinderWall(CompiledBoundary):
     solves ``|rho + u tau|^2 = (R - r)^2`` with the stable quadratic root.
     """
 
-    def __init__(self, double radius):
+    def __init__(self, radius):
         Boundary.__init__(self, "wall")
-        if not (radius > 0.0 and isfinite(radius)):
-            raise ValueError(f"radius = {radius!r} is invalid: must be a positive finite length")
-        self.radius = radius
+        self.radius = _number(type(self).__name__, "radius", radius, lambda r: r > 0.0,
+                              "a finite length > 0 in metres")
 
     def attach(self, gravity):
         Boundary.attach(self, gravity)
@@ -264,6 +368,7 @@ cdef class CylinderWall(CompiledBoundary):
 
     @classmethod
     def from_dict(cls, d):
+        d = _params(cls, d, {"radius": "a finite length > 0 in metres"})
         return cls(d["radius"])
 
     def __reduce__(self):
@@ -282,14 +387,18 @@ cdef class PlaneWall(CompiledBoundary):
 
     def __init__(self, point, normal, kind="wall"):
         Boundary.__init__(self, kind)
-        p = np.asarray(point, dtype=float)
-        nv = np.asarray(normal, dtype=float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"point = {point!r} is invalid: must be 3 finite coordinates")
-        ln = float(np.linalg.norm(nv)) if nv.shape == (3,) else 0.0
-        if not (ln > 0.0 and np.isfinite(ln)):
-            raise ValueError(f"normal = {normal!r} is invalid: must be a non-zero finite 3-vector")
-        nv = nv / ln
+        owner = type(self).__name__
+        p = _vector3(owner, "point", point, "3 finite coordinates (x, y, z) in metres")
+        nv = _vector3(owner, "normal", normal, "a non-zero finite 3-vector")
+        m = float(np.max(np.abs(nv)))
+        if not m > 0.0:
+            raise _invalid(owner, "normal", normal, "a non-zero finite 3-vector")
+        # normalised once: a vector already unit to rounding (as to_dict()
+        # writes it) is kept bit for bit, so a save/load round trip is exact
+        if not (0.5 <= m <= 1.0 and fabs(float(np.linalg.norm(nv)) - 1.0) <= 4.0 * DBL_EPSILON):
+            if not 1e-150 < m < 1e150:
+                nv = nv / m             # (|n|^2 would under- or overflow)
+            nv = nv / float(np.linalg.norm(nv))
         self.px, self.py, self.pz = p
         self.nx, self.ny, self.nz = nv
 
@@ -349,6 +458,8 @@ cdef class PlaneWall(CompiledBoundary):
 
     @classmethod
     def from_dict(cls, d):
+        d = _params(cls, d, {"point": "3 finite coordinates (x, y, z) in metres",
+                             "normal": "a non-zero finite 3-vector"}, ("kind",))
         return cls(d["point"], d["normal"], d.get("kind", "wall"))
 
     def __reduce__(self):
@@ -363,17 +474,16 @@ cdef class VibratingBase(CompiledBoundary):
     the height and velocity; contact geometry and the Python faces are shared.
     Impacts follow Eq. (4) with the base velocity at the instant of impact."""
 
-    def __init__(self, double amplitude, double frequency, double phase=0.0):
+    def __init__(self, amplitude, frequency, phase=0.0):
         Boundary.__init__(self, "base")
-        if not (amplitude >= 0.0 and isfinite(amplitude)):
-            raise ValueError(f"amplitude = {amplitude!r} is invalid: must be a finite length >= 0")
-        if not (frequency > 0.0 and isfinite(frequency)):
-            raise ValueError(f"frequency = {frequency!r} is invalid: must be a positive finite frequency")
-        if not (isfinite(phase)):
-            raise ValueError(f"phase = {phase!r} is invalid: must be finite")
-        self.amplitude = amplitude
-        self.frequency = frequency
-        self.phase = phase - floor(phase)
+        owner = type(self).__name__
+        self.amplitude = _number(owner, "amplitude", amplitude, lambda a: a >= 0.0,
+                                 "a finite length >= 0 in metres")
+        self.frequency = _number(owner, "frequency", frequency, lambda f: f > 0.0,
+                                 "a finite frequency > 0 in Hz")
+        ph = _number(owner, "phase", phase, lambda f: True, "a finite fraction of a period")
+        ph = ph - floor(ph)
+        self.phase = ph if ph < 1.0 else 0.0     # (-1e-17 - floor(-1e-17) rounds to 1)
 
     cdef double _height(self, double t) noexcept:
         return 0.0
@@ -420,10 +530,10 @@ cdef class SawtoothBase(VibratingBase):
     one step.
     """
 
-    def __init__(self, double amplitude, double frequency, double phase=0.0):
+    def __init__(self, amplitude, frequency, phase=0.0):
         VibratingBase.__init__(self, amplitude, frequency, phase)
-        self.period = 1.0 / frequency
-        self.speed = 4.0 * amplitude * frequency
+        self.period = 1.0 / self.frequency
+        self.speed = 4.0 * self.amplitude * self.frequency
 
     cdef double _height(self, double t) noexcept:
         cdef double s = t * self.frequency + self.phase
@@ -475,7 +585,9 @@ cdef class SawtoothBase(VibratingBase):
             tau = first_contact(hh, w, a)
             if t0 + tau <= te:
                 return t0 + tau
-            if a == 0.0 and hh > 2.0 * A and w >= 0.0:
+            if a == 0.0 and hh > 2.0 * A and w >= 0.0 and vz >= 0.0:
+                # (no gravity, above the stroke and not descending: never;
+                # a descending sphere may be 2A up by rounding, at the turn)
                 return INFINITY
             t0 = te
         recheck[0] = 1
@@ -486,6 +598,8 @@ cdef class SawtoothBase(VibratingBase):
 
     @classmethod
     def from_dict(cls, d):
+        d = _params(cls, d, {"amplitude": "a finite length >= 0 in metres",
+                             "frequency": "a finite frequency > 0 in Hz"}, ("phase",))
         return cls(d["amplitude"], d["frequency"], d.get("phase", 0.0))
 
     def __reduce__(self):
@@ -510,16 +624,16 @@ cdef class SinusoidalBase(VibratingBase):
     reached, so the prediction never misses a collision and never stalls.
     """
 
-    def __init__(self, double amplitude, double frequency, double phase=0.0,
-                 double tolerance=1e-10, int max_iterations=64):
+    def __init__(self, amplitude, frequency, phase=0.0, tolerance=1e-10, max_iterations=64):
         VibratingBase.__init__(self, amplitude, frequency, phase)
-        if not (tolerance > 0.0 and isfinite(tolerance)):
-            raise ValueError(f"tolerance = {tolerance!r} is invalid: must be a positive length")
-        if max_iterations < 1:
-            raise ValueError(f"max_iterations = {max_iterations!r} is invalid: must be >= 1")
-        self.tolerance = tolerance
-        self.max_iterations = max_iterations
-        self.omega = 2.0 * M_PI * frequency
+        owner = type(self).__name__
+        self.tolerance = _number(owner, "tolerance", tolerance, lambda x: x > 0.0,
+                                 "a finite length > 0 in metres")
+        if (isinstance(max_iterations, (bool, np.bool_)) or not isinstance(max_iterations, numbers.Integral)
+                or not 1 <= max_iterations <= 2 ** 31 - 1):
+            raise _invalid(owner, "max_iterations", max_iterations, "an integer >= 1")
+        self.max_iterations = int(max_iterations)
+        self.omega = 2.0 * M_PI * self.frequency
 
     cdef double _height(self, double t) noexcept:
         return self.amplitude * sin(self.omega * t + 2.0 * M_PI * self.phase)
@@ -568,6 +682,9 @@ cdef class SinusoidalBase(VibratingBase):
 
     @classmethod
     def from_dict(cls, d):
+        d = _params(cls, d, {"amplitude": "a finite length >= 0 in metres",
+                             "frequency": "a finite frequency > 0 in Hz"},
+                    ("phase", "tolerance", "max_iterations"))
         return cls(d["amplitude"], d["frequency"], d.get("phase", 0.0),
                    d.get("tolerance", 1e-10), d.get("max_iterations", 64))
 

@@ -230,6 +230,14 @@ cdef enum:
 # separate at this share of their speeds (_part): 8 machine epsilons, so that
 # the separation is a few ulps, more than the rounding of a prediction's b
 cdef double PART_EPS = 8.0 * 2.220446049250313e-16
+# an impact whose restitution c leaves a separation c u below that is parted
+# too: c = 0 (perfectly inelastic) leaves only rounding, which may be an
+# approach of a few ulps, and the pair would meet again at once in an impact
+# that reads as inelastic collapse.  Only c < C_PART can (at c >= C_PART a
+# separation that low needs an approach below 2^-40 of the speeds, which is
+# parted as slow), so the check is one comparison of c.  A boundary's slow
+# re-impact with c < C_PART is parted and not taken for collapse.
+cdef double C_PART = PART_EPS * 2.0 ** 40
 
 # inelastic collapse, as it happens: an inelastic pair impact (c < 1) whose
 # normal speed u is below 2^-40 (9.1e-13) of the partners' speeds, u^2 <
@@ -1977,7 +1985,7 @@ cdef class Engine:
             for k in range(3):
                 a.v[k] -= fi * n[k]
                 b.v[k] += fj * n[k]
-            if expect(slow, 0):
+            if expect(slow, 0) or expect(c < C_PART, 0):
                 self._part(a.v, b.v, n, mj / (mi + mj), mi / (mi + mj), e0i + e0j)
             e1i = a.v[0] * a.v[0] + a.v[1] * a.v[1] + a.v[2] * a.v[2]
             e1j = b.v[0] * b.v[0] + b.v[1] * b.v[1] + b.v[2] * b.v[2]
@@ -2043,7 +2051,8 @@ cdef class Engine:
             self.n_bstab += 1
         elif u > 0.0:
             c = call_restitution(self.rule, self.rule_py, kind, self.perm[i], -1, si, si, u, T)
-            if expect(slow, 0) and c < 1.0 and not (kind == KIND_WALL and self.wall_speed > 0.0):
+            if expect(slow, 0) and c < 1.0 and not (kind == KIND_WALL and self.wall_speed > 0.0) \
+                    and c >= C_PART:
                 # a wall or base collapse with no stabiliser to end it: a
                 # sphere sliding along an inelastic wall, or riding a base,
                 # at an approach worn down to rounding (the impact is made)

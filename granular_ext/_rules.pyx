@@ -18,7 +18,8 @@ cimport numpy as cnp
 from libc.math cimport pow, isfinite, INFINITY
 
 from granular_ext._boundaries cimport KIND_PAIR, KIND_WALL, KIND_BASE
-from granular_ext._boundaries import _reconstruct  # shared copy/pickle helper
+from granular_ext._boundaries import (  # shared copy/pickle, validation and == helpers
+    _reconstruct, _invalid, _number, _params, _value_eq, _value_hash)
 
 cnp.import_array()
 
@@ -63,6 +64,22 @@ cdef class CollisionRule:
     def to_dict(self):
         raise NotImplementedError
 
+    def species_table(self):
+        """``(name, values, S)`` of the per-species table that limits the rule
+        to scenes of at most S species, or None (any number of species)."""
+        return None
+
+    # value semantics: same class and same to_dict() (identity without one)
+    def __eq__(self, other):
+        return _value_eq(self, other)
+
+    def __ne__(self, other):
+        eq = _value_eq(self, other)
+        return eq if eq is NotImplemented else not eq
+
+    def __hash__(self):
+        return _value_hash(self)
+
 
 cdef double py_restitution(CollisionRule rule, int kind, int i, int j, int si, int sj,
                            double vn, double t) except? -1.0:
@@ -81,24 +98,52 @@ cdef double call_restitution(CollisionRule rule, bint python, int kind, int i, i
     return rule.c_restitution(kind, i, j, si, sj, vn, t)
 
 
-def _matrix(name, value, n=None):
-    a = np.array(value, dtype=np.float64)
+def _floats(owner, name, value, allowed):
+    if isinstance(value, (str, bytes)):
+        raise _invalid(owner, name, value, allowed)
+    try:
+        return np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise _invalid(owner, name, value, allowed) from None
+
+
+def _matrix(owner, name, value, n=None):
+    allowed = "a square species x species matrix of finite numbers"
+    a = _floats(owner, name, value, allowed)
     if a.ndim == 0 and n is not None:
         a = np.full((n, n), float(a))
-    if a.ndim != 2 or a.shape[0] != a.shape[1]:
-        raise ValueError(f"{name} = {value!r} is invalid: must be a square species x species matrix")
+    if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] == 0:
+        raise _invalid(owner, name, value, allowed)
     if not np.all(np.isfinite(a)) or not np.allclose(a, a.T, rtol=0, atol=0):
-        raise ValueError(f"{name} = {value!r} is invalid: must be finite and symmetric")
+        raise _invalid(owner, name, value, "a finite symmetric species x species matrix")
     return np.ascontiguousarray(a)
 
 
-def _vector(name, value, n):
-    a = np.array(value, dtype=np.float64)
+def _vector(owner, name, value, n):
+    allowed = f"{n} finite values, one per species"
+    a = _floats(owner, name, value, allowed)
     if a.ndim == 0:
         a = np.full(n, float(a))
     if a.shape != (n,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} = {value!r} is invalid: must be {n} finite values, one per species")
+        raise _invalid(owner, name, value, allowed)
     return np.ascontiguousarray(a)
+
+
+def _tables(owner, pair, wall, base, lo, hi, what):
+    """pair (S x S), wall and base (S,) as float arrays, every value in [lo, hi]."""
+    p = _matrix(owner, "pair", pair)
+    n = p.shape[0]
+    w = _vector(owner, "wall", wall, n)
+    b = _vector(owner, "base", base, n)
+    for name, arr in (("pair", p), ("wall", w), ("base", b)):
+        if np.any(arr < lo) or np.any(arr > hi):
+            raise _invalid(owner, name, arr.tolist(), what)
+    return p, w, b
+
+
+_TABLES = {"pair": "a symmetric species x species matrix",
+           "wall": "one value per species (the side wall)",
+           "base": "one value per species (the base)"}
 
 
 cdef class ConstantRestitution(CollisionRule):
@@ -107,15 +152,10 @@ cdef class ConstantRestitution(CollisionRule):
 
     def __init__(self, pair, wall, base):
         CollisionRule.__init__(self)
-        p = _matrix("pair", pair)
-        n = p.shape[0]
-        w = _vector("wall", wall, n)
-        b = _vector("base", base, n)
-        for name, arr in (("pair", p), ("wall", w), ("base", b)):
-            if np.any(arr < 0) or np.any(arr > 1):
-                raise ValueError(f"{name} = {arr.tolist()!r} is invalid: restitution must lie in [0, 1]")
+        p, w, b = _tables(type(self).__name__, pair, wall, base, 0.0, 1.0,
+                          "restitution coefficients in [0, 1]")
         self._pair, self._wall, self._base = p, w, b
-        self.n_species = n
+        self.n_species = p.shape[0]
 
     def attach(self, int n_particles, int n_species):
         if n_species > self._pair.shape[0]:
@@ -150,8 +190,12 @@ cdef class ConstantRestitution(CollisionRule):
     def to_dict(self):
         return {"pair": self.pair.tolist(), "wall": self.wall.tolist(), "base": self.base.tolist()}
 
+    def species_table(self):
+        return ("pair", self.pair.tolist(), self._pair.shape[0])
+
     @classmethod
     def from_dict(cls, d):
+        d = _params(cls, d, _TABLES)
         return cls(d["pair"], d["wall"], d["base"])
 
     def __reduce__(self):
@@ -197,15 +241,10 @@ cdef class ViscoelasticRestitution(CollisionRule):
 
     def __init__(self, pair, wall, base):
         CollisionRule.__init__(self)
-        p = _matrix("pair", pair)
-        n = p.shape[0]
-        w = _vector("wall", wall, n)
-        b = _vector("base", base, n)
-        for name, arr in (("pair", p), ("wall", w), ("base", b)):
-            if np.any(arr < 0):
-                raise ValueError(f"{name} = {arr.tolist()!r} is invalid: scales must be >= 0")
+        p, w, b = _tables(type(self).__name__, pair, wall, base, 0.0, np.inf,
+                          "material scales >= 0 in (s/m)^(1/5)")
         self._pair, self._wall, self._base = p, w, b
-        self.n_species = n
+        self.n_species = p.shape[0]
 
     @staticmethod
     def scale_for(double c, double speed):
@@ -224,10 +263,10 @@ cdef class ViscoelasticRestitution(CollisionRule):
     def matching(cls, pair, wall, base, double speed):
         """Scales such that the coefficients equal ``pair``/``wall``/``base``
         at impact speed ``speed`` (m/s)."""
-        p = _matrix("pair", pair)
+        p = _matrix(cls.__name__, "pair", pair)
         n = p.shape[0]
         f = np.vectorize(lambda c: cls.scale_for(c, speed))
-        return cls(f(p), f(_vector("wall", wall, n)), f(_vector("base", base, n)))
+        return cls(f(p), f(_vector(cls.__name__, "wall", wall, n)), f(_vector(cls.__name__, "base", base, n)))
 
     def attach(self, int n_particles, int n_species):
         if n_species > self._pair.shape[0]:
@@ -251,8 +290,12 @@ cdef class ViscoelasticRestitution(CollisionRule):
         return {"pair": np.asarray(self._pair).tolist(), "wall": np.asarray(self._wall).tolist(),
                 "base": np.asarray(self._base).tolist()}
 
+    def species_table(self):
+        return ("pair", np.asarray(self._pair).tolist(), self._pair.shape[0])
+
     @classmethod
     def from_dict(cls, d):
+        d = _params(cls, d, _TABLES)
         return cls(d["pair"], d["wall"], d["base"])
 
     def __reduce__(self):
@@ -265,11 +308,31 @@ def _inner_to_dict(CollisionRule inner):
     return {"class": f"{type(inner).__module__}.{type(inner).__qualname__}", **inner.to_dict()}
 
 
-def _inner_from_dict(d):
-    import importlib
-    d = dict(d)
-    mod, _, name = d.pop("class").rpartition(".")
-    return getattr(importlib.import_module(mod), name).from_dict(d)
+def _inner_from_dict(owner, d):
+    """The wrapped rule from its ``{"class": path, **params}`` table (errors name ``owner.inner``)."""
+    from granular.errors import ValidationError
+    from granular.scene import _ext_from_dict, _hint
+    try:
+        return _ext_from_dict(d, "inner")
+    except ValidationError as e:
+        raise _invalid(owner, getattr(e, "rel", e.field), e.value, e.allowed, _hint(e)) from None
+
+
+def _type_name(obj):
+    t = type(obj)
+    return t.__qualname__ if t.__module__ == "builtins" else f"{t.__module__}.{t.__qualname__}"
+
+
+def _inner_rule(owner, inner):
+    if not isinstance(inner, CollisionRule):
+        raise _invalid(owner, "inner", inner, "a granular.CollisionRule instance",
+                       f"got an instance of {_type_name(inner)}")
+    return inner
+
+
+def _inner_table(CollisionRule inner):
+    t = inner.species_table()
+    return None if t is None else (f"inner.{t[0]}", t[1], t[2])
 
 
 cdef class TCModel(CollisionRule):
@@ -277,12 +340,12 @@ cdef class TCModel(CollisionRule):
     (c = 1) if a participant's previous impact was less than ``contact_time``
     ago; otherwise ``inner`` decides.  Keeps one time per particle."""
 
-    def __init__(self, CollisionRule inner, double contact_time):
+    def __init__(self, inner, contact_time):
         CollisionRule.__init__(self)
-        if not (contact_time >= 0.0 and isfinite(contact_time)):
-            raise ValueError(f"contact_time = {contact_time!r} is invalid: must be a finite time >= 0")
-        self.inner = inner
-        self.contact_time = contact_time
+        owner = type(self).__name__
+        self.inner = _inner_rule(owner, inner)
+        self.contact_time = _number(owner, "contact_time", contact_time, lambda x: x >= 0.0,
+                                    "a finite time >= 0 in seconds")
 
     def attach(self, int n_particles, int n_species):
         self.inner.attach(n_particles, n_species)
@@ -314,9 +377,14 @@ cdef class TCModel(CollisionRule):
     def to_dict(self):
         return {"contact_time": self.contact_time, "inner": _inner_to_dict(self.inner)}
 
+    def species_table(self):
+        return _inner_table(self.inner)
+
     @classmethod
     def from_dict(cls, d):
-        return cls(_inner_from_dict(d["inner"]), d["contact_time"])
+        d = _params(cls, d, {"inner": "the wrapped rule's table (class = 'module.QualName', ...)",
+                             "contact_time": "a finite time >= 0 in seconds"})
+        return cls(_inner_from_dict(cls.__name__, d["inner"]), d["contact_time"])
 
     def __reduce__(self):
         return (_reconstruct, (type(self), TCModel, (self.inner, self.contact_time), getattr(self, '__dict__', None)))
@@ -327,12 +395,11 @@ cdef class ElasticBelow(CollisionRule):
     elastic (c = 1), faster ones follow ``inner`` (a remedy for inelastic
     collapse)."""
 
-    def __init__(self, CollisionRule inner, double speed):
+    def __init__(self, inner, speed):
         CollisionRule.__init__(self)
-        if not (speed >= 0.0 and isfinite(speed)):
-            raise ValueError(f"speed = {speed!r} is invalid: must be a finite speed >= 0")
-        self.inner = inner
-        self.speed = speed
+        owner = type(self).__name__
+        self.inner = _inner_rule(owner, inner)
+        self.speed = _number(owner, "speed", speed, lambda x: x >= 0.0, "a finite speed >= 0 in m/s")
 
     def attach(self, int n_particles, int n_species):
         self.inner.attach(n_particles, n_species)
@@ -352,9 +419,14 @@ cdef class ElasticBelow(CollisionRule):
     def to_dict(self):
         return {"speed": self.speed, "inner": _inner_to_dict(self.inner)}
 
+    def species_table(self):
+        return _inner_table(self.inner)
+
     @classmethod
     def from_dict(cls, d):
-        return cls(_inner_from_dict(d["inner"]), d["speed"])
+        d = _params(cls, d, {"inner": "the wrapped rule's table (class = 'module.QualName', ...)",
+                             "speed": "a finite speed >= 0 in m/s"})
+        return cls(_inner_from_dict(cls.__name__, d["inner"]), d["speed"])
 
     def __reduce__(self):
         return (_reconstruct, (type(self), ElasticBelow, (self.inner, self.speed), getattr(self, '__dict__', None)))

@@ -1225,3 +1225,73 @@ def test_check_consults_the_event_calendar(monkeypatch):
     monkeypatch.setattr(sim, "_engine", Disagreeing(sim._engine))
     with pytest.raises(AssertionError, match="calendar"):
         sim.check()
+
+
+# ---------------------------------------------------------------------------
+# found by an adversarial audit (2026-12-18)
+
+
+def test_sawtooth_without_gravity_meets_a_sphere_arriving_at_the_turn():
+    """No gravity: a sphere above the stroke that descends slower than the
+    base and reaches the stroke's top A just as the base turns at -A is hit
+    at t_turn + 2A / (4 A nu - v_z).  (The early exit for a sphere that can
+    never meet the base fired on a gap of 2A plus one rounding step.)"""
+    from granular.boundaries import SawtoothBase
+
+    rng = np.random.default_rng(5)
+    for trial in range(20000):      # (seed 5: two of these were missed)
+        A, f, r = float(rng.uniform(1e-4, 2e-3)), float(rng.uniform(20, 80)), 2e-3
+        b = SawtoothBase(A, f, 0.0)
+        b.attach((0.0, 0.0, 0.0))
+        t_turn = int(rng.integers(1, 50)) / f
+        t0 = t_turn - float(rng.uniform(0.01, 3)) / f
+        vz = -float(rng.uniform(0.01, 0.99)) * 4 * A * f
+        x = np.array([0.0, 0.0, A + r - vz * (t_turn - t0)])
+        tp = b.predict(t0, x, np.array([0.0, 0.0, vz]), r)
+        tp = tp[0] if isinstance(tp, tuple) else tp
+        tc = t_turn + 2 * A / (4 * A * f - vz)
+        assert abs(tp - tc) <= 1e-9, (trial, A, f, t0, vz, tp, tc)
+
+
+def test_sawtooth_without_gravity_scene_keeps_the_sphere_above_the_base():
+    from granular.scene import SawtoothDrive
+
+    A, f, ph = 0.0013523065736451765, 41.00032046867828, 0.2568383016347887
+    z, vz = 0.006986596756389396, -0.2005042274063187
+    sc = Scene(species=(Species("a", 4e-3, 1, mass=1e-4),), restitution=Restitution.uniform(1, 1.0, 1.0, 1.0),
+               container=Box((0.03, 0.03, 1.0), periodic=(True, True, False)), gravity=(0, 0, 0),
+               base=SawtoothDrive(A, f, ph), stabilisers=Stabilisers(None, None),
+               initial=GivenInitial([[0.011, 0.013, z]], [[0, 0, vz]]))
+    sim = granular.Simulation(sc)
+    t_contact = (1 - ph) / f + 2 * A / (4 * A * f - vz)
+    sim.run(time=t_contact + 1 / f)
+    assert sim.counters["base"] >= 1
+    sim.check()
+
+
+def test_a_perfectly_inelastic_pair_impact_is_not_a_collapse():
+    """c = 0 leaves the pair's normal approach at rounding, which may be a
+    few ulps of approach: the pair is parted (as a graze below rounding is)
+    instead of meeting again at once and stopping as inelastic collapse."""
+    rng = np.random.default_rng(0)
+    for trial in range(60):
+        x = np.array([[3.0, 5.0, 5.0], [5.0, 5.0, 5.0]]) + rng.uniform(-0.3, 0.3, (2, 3)) * [[0, 1, 1]]
+        v = np.array([[1.0, 0, 0], [-1.0, 0, 0]]) + rng.normal(0, 0.3, (2, 3))
+        sc = Scene(species=(Species("a", 1.0, 2, mass=1.0),), restitution=Restitution.uniform(1, 0.0, 1.0, 1.0),
+                   container=Box((10.0, 10.0, 10.0)), gravity=(0, 0, 0), stabilisers=Stabilisers(None, None),
+                   initial=GivenInitial(x, v))
+        sim = granular.Simulation(sc)
+        while sim.counters["pair"] == 0 and sim.time < 5.0:
+            sim.run(events=1, time=5.0 - sim.time)
+        if sim.counters["pair"] == 0:
+            continue
+        p, u = sim.positions, sim.velocities
+        d = p[1] - p[0]
+        d -= 10.0 * np.round(d / 10.0)
+        n = d / np.linalg.norm(d)
+        un = float(np.dot(u[1] - u[0], n))      # > 0: separating
+        assert 0.0 <= un < 1e-13 * float(np.linalg.norm(u)), (trial, un)
+        momentum = u.sum(axis=0)
+        sim.run(time=5.0 - sim.time)         # no CollapseError
+        assert np.allclose(sim.velocities.sum(axis=0), momentum, rtol=0, atol=1e-14)
+        sim.check()

@@ -227,3 +227,95 @@ def test_run_file_reruns_to_the_same_result(tmp_path):
     for name in ("eta_z", "eta_rz", "T_z", "velocity", "rate", "mean_energy"):
         np.testing.assert_array_equal(np.asarray(again[name].mean), np.asarray(res[name].mean), err_msg=name)
     np.testing.assert_array_equal(again.ledger.count, res.ledger.count)
+
+
+# --------------------------------------------------------------------------- scenes: exact save/load of extensions
+
+def _rules():
+    from granular.rules import ConstantRestitution, ElasticBelow, TCModel, ViscoelasticRestitution
+
+    cr = ConstantRestitution([[0.91, 0.9], [0.9, 0.85]], [0.68, 0.6], [0.88, 0.8])
+    vr = ViscoelasticRestitution.matching([[0.91, 0.9], [0.9, 0.85]], [0.68, 0.6], [0.88, 0.8], 0.3)
+    return [cr, vr, TCModel(cr, 1e-4 / 3), ElasticBelow(vr, 0.1 + 0.2), ElasticBelow(TCModel(vr, 1e-5), 1e-3)]
+
+
+def _boundaries():
+    from granular.boundaries import CylinderWall, PlaneWall, SawtoothBase, SinusoidalBase
+
+    return [CylinderWall(0.05), PlaneWall((0.0, 0.0, 0.05), (0.0, 0.0, -1.0)),
+            PlaneWall((0.01, -0.02, 0.05), (0.1, 0.2, -1.0)),          # non-unit, oblique normal
+            PlaneWall((0.0, 0.0, 0.0), (3.0, 0.0, 4.0), "base"), PlaneWall((0.0, 0.0, 0.04), (7.0, 3.0, -11.0)),
+            SawtoothBase(1e-3, 50.0, -0.2), SawtoothBase(1e-3, 50.0, -1e-17),
+            SinusoidalBase(1.74e-3, 50.0, 0.25, 1e-11, 32)]
+
+
+def _scene_with(**kw):
+    from granular.scene import paper_scene
+
+    return paper_scene(n1=20, n2=10, radius=0.02).evolve(**kw)
+
+
+@pytest.mark.parametrize("k", range(5 + 8))   # (_rules() + _boundaries(), built in the test)
+def test_scene_with_shipped_extension_round_trips_exactly(k):
+    """A scene equals its TOML round trip, with the same dict and digest, twice
+    over (a PlaneWall normal moved in the last bits; compiled objects had no ==)."""
+    from granular.scene import Scene
+
+    objs = _rules() + _boundaries()
+    assert len(objs) == 5 + 8
+    obj = objs[k]
+    s = _scene_with(rule=obj) if k < len(_rules()) else _scene_with(boundaries=(obj,))
+    once = Scene.from_toml_str(s.to_toml_str())
+    twice = Scene.from_toml_str(once.to_toml_str())
+    assert once == s and twice == s and hash(once) == hash(s)
+    assert once.to_dict() == s.to_dict() == twice.to_dict()
+    assert once.digest() == s.digest() == twice.digest()
+    assert Scene.from_dict(s.to_dict()) == s
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0, 1e3])
+def test_plane_wall_normal_is_unit_and_stable(scale):
+    from granular.boundaries import PlaneWall
+
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        w = PlaneWall((0.0, 0.0, 0.0), rng.normal(size=3) * scale)
+        assert abs(np.linalg.norm(w.normal) - 1.0) < 1e-15
+        assert PlaneWall.from_dict(w.to_dict()).to_dict() == w.to_dict()
+        assert np.array_equal(PlaneWall((0.0, 0.0, 0.0), w.normal).normal, w.normal)
+
+
+@pytest.mark.parametrize("normal", [(1e-200, 3e-201, -7e-201), (1e200, -3e200, 7e199)])
+def test_plane_wall_normal_without_under_or_overflow(normal):
+    """|n|^2 under- or overflows: the normal is scaled first (was rejected as zero / infinite)."""
+    from granular.boundaries import PlaneWall
+
+    w = PlaneWall((0.0, 0.0, 0.0), normal)
+    expected = np.array(normal) / np.max(np.abs(normal))
+    np.testing.assert_allclose(w.normal, expected / np.linalg.norm(expected), rtol=1e-15)
+    assert PlaneWall.from_dict(w.to_dict()) == w
+
+
+def test_shipped_extensions_have_value_equality():
+    """== and hash() by class and to_dict(): equal parameters, equal objects."""
+    import copy
+    import pickle
+
+    from granular.boundaries import PlaneWall, SawtoothBase, SinusoidalBase, VibratingBase
+    from granular.rules import ConstantRestitution, ViscoelasticRestitution
+
+    for a, b in zip(_rules() + _boundaries(), _rules() + _boundaries()):
+        assert a is not b and a == b and not (a != b) and hash(a) == hash(b)
+        assert copy.copy(a) == a and pickle.loads(pickle.dumps(a)) == a
+        assert type(a).from_dict(a.to_dict()) == a
+    objs = _rules() + _boundaries()
+    assert len(set(objs)) == len(objs)
+    for i, a in enumerate(objs):
+        for b in objs[i + 1:]:
+            assert a != b
+    assert PlaneWall((0, 0, 1), (0, 0, -1)) != PlaneWall((0, 0, 1), (0, 0, -1), "base")
+    assert SawtoothBase(1e-3, 50.0) != SinusoidalBase(1e-3, 50.0)       # same parameters, other class
+    c = ConstantRestitution([[0.5]], [0.5], [0.5])
+    assert c != ViscoelasticRestitution([[0.5]], [0.5], [0.5]) and c != 0.5
+    v = VibratingBase(1e-3, 50.0)                                      # no to_dict: identity
+    assert v == v and v != VibratingBase(1e-3, 50.0) and hash(v) == hash(v)

@@ -348,6 +348,41 @@ def test_ledger_data_arithmetic():
     assert a.copy() == a
 
 
+def test_ledger_data_offers_the_ledger_methods():
+    """LedgerData (Results.ledger, run files) answers like granular.Ledger:
+    kinds by name or index, boundary kinds ignoring the partner, net(),
+    injected(), dissipated(), total(), table()."""
+    from granular.ledger import Ledger
+
+    rng = np.random.default_rng(1)
+    c = rng.integers(1, 50, (5, 2, 2))
+    for k in range(1, 5):                       # boundaries book on the diagonal
+        c[k] *= np.eye(2, dtype=c.dtype)
+    e = rng.normal(size=(5, 2, 2)) * (c > 0)
+    data, led = LedgerData(c, e, 2.0, [10, 5]), Ledger(c, e, 2.0, (10, 5))
+    for k in ("pair", "wall", "base", "wall_stabiliser", "base_stabiliser", 0, 1, np.int64(2)):
+        assert data.total(k) == led.total(k)
+        for a in (0, 1):
+            for b in (None, 0, 1):
+                assert data.rate(k, a, b) == led.rate(k, a, b)
+                assert data.mean_energy(k, a, b) == led.mean_energy(k, a, b)
+    assert data.rate("wall", 1, 0) == data.rate(WALL, 1) == c[WALL, 1, 1] / (5 * 2.0)
+    assert (data.net(), data.injected(), data.dissipated()) == (led.net(), led.injected(), led.dissipated())
+    assert data.net() == pytest.approx(data.injected() - data.dissipated())
+    assert data.table() == led.table() and data.to_dict() == led.to_dict()
+    with pytest.raises(ValidationError, match=r"kind = 'walls' is invalid: one of \('pair'"):
+        data.rate("walls", 0)
+    with pytest.raises(ValidationError, match=r"a = 2 is invalid: a species index from 0 to 1"):
+        data.mean_energy(BASE, 2)
+    unknown = LedgerData(c, e, 2.0)             # a file without particle numbers
+    with pytest.raises(ValidationError, match=r"LedgerData.n_per_species = None is invalid"):
+        unknown.rate("pair", 0)
+    assert unknown.mean_energy("pair", 0) == data.mean_energy("pair", 0)
+    old = dict(data.to_dict(), n_per_species=[10, 5])     # the keys LedgerData.to_dict() once wrote
+    del old["counts_per_species"]
+    assert LedgerData.from_dict(old) == data and LedgerData.from_dict(old).counts_per_species == (10, 5)
+
+
 # ----------------------------------------------------------------- protocol & sample_run
 
 def test_protocol_units_and_validation():

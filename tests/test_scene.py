@@ -15,7 +15,9 @@ from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
 import granular
+from granular.boundaries import Boundary
 from granular.errors import ValidationError
+from granular.rules import CollisionRule
 from granular.scene import (
     AUTO_LATTICE_ABOVE, RANDOM_PLACEMENT_LIMIT, Box, Cylinder, GivenInitial, RandomInitial, Restitution, SawtoothDrive, Scene,
     SinusoidalDrive, Species, Stabilisers, StaticBase, paper_scene,
@@ -139,10 +141,11 @@ def test_scene_is_hashable_and_frozen():
 
 # --------------------------------------------------------------------------- serialisation
 
-class DummyRule:
-    """A stand-in for a granular.CollisionRule with to_dict/from_dict."""
+class DummyRule(CollisionRule):
+    """A granular.CollisionRule with to_dict/from_dict (and its own == and hash)."""
 
     def __init__(self, c: float, name: str = "x"):
+        super().__init__()
         self.c, self.name = c, name
 
     def to_dict(self):
@@ -160,6 +163,21 @@ class DummyRule:
         return hash((self.c, self.name))
 
 
+class DummyBoundary(Boundary):
+    """A granular.Boundary with to_dict/from_dict (value equality from Boundary)."""
+
+    def __init__(self, c: float, name: str = "x"):
+        super().__init__("wall")
+        self.c, self.name = c, name
+
+    def to_dict(self):
+        return {"c": self.c, "name": self.name}
+
+    @classmethod
+    def from_dict(cls, d):
+        return cls(d["c"], d["name"])
+
+
 def test_dict_has_type_tags():
     d = paper_scene().to_dict()
     assert d["type"] == "Scene"
@@ -173,7 +191,7 @@ def test_dict_has_type_tags():
 def test_toml_round_trip_paper(tmp_path):
     s = paper_scene(drive="sinusoidal", seed=12).evolve(
         stabilisers=Stabilisers(wall_speed=None, base_rest_speed=3.3e-5),
-        rule=DummyRule(0.1 + 0.2), boundaries=[DummyRule(1 / 3, "b")])
+        rule=DummyRule(0.1 + 0.2), boundaries=[DummyBoundary(1 / 3, "b")])
     path = tmp_path / "scene.toml"
     text = s.to_toml(path)
     assert path.read_text() == text

@@ -10,7 +10,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from granular.boundaries import Boundary, PlaneWall
 from granular.errors import ValidationError
+from granular.rules import CollisionRule, ConstantRestitution, ElasticBelow, TCModel, ViscoelasticRestitution
 from granular.scene import (
     Box, Cylinder, GivenInitial, RandomInitial, Restitution, SawtoothDrive, Scene,
     SinusoidalDrive, Species, Stabilisers, StaticBase, paper_scene,
@@ -483,7 +485,11 @@ def test_bad_toml_text():
         Scene.from_toml_str("species = [")
 
 
-class NoDict:
+class NoDict(CollisionRule):
+    pass
+
+
+class NoDictBoundary(Boundary):
     pass
 
 
@@ -492,9 +498,9 @@ def test_unserialisable_rule_and_boundary(tmp_path):
     with pytest.raises(ValidationError, match=r"^rule = .*NoDict"):
         sc.to_toml(tmp_path / "x.toml")
     with pytest.raises(ValidationError, match=r"^boundaries\[1\]"):
-        PAPER.evolve(boundaries=[GoodBoundary(1.0), NoDict()]).to_toml()
+        PAPER.evolve(boundaries=[GoodBoundary(1.0), NoDictBoundary()]).to_toml()
 
-    class Local:
+    class Local(CollisionRule):
         def to_dict(self):
             return {}
 
@@ -507,8 +513,9 @@ def test_unserialisable_rule_and_boundary(tmp_path):
         PAPER.evolve(rule=0.9)
 
 
-class GoodBoundary:
+class GoodBoundary(Boundary):
     def __init__(self, x):
+        super().__init__("wall")
         self.x = x
 
     def to_dict(self):
@@ -536,3 +543,267 @@ def test_paper_scene_bad_arguments():
         paper_scene(mass_ratio=float("nan"))
     with pytest.raises(ValidationError, match=r"Species.diameter"):
         paper_scene(d1=0.0)
+
+
+# --------------------------------------------------------------------------- missing keys, format_version
+
+GIVEN_DICT = small_box_scene().evolve(initial=GivenInitial(*small_box_scene().initial_state())).to_dict()
+BOX_DICT = small_box_scene().to_dict()
+SINE_DICT = paper_scene(drive="sinusoidal").to_dict()
+
+
+@pytest.mark.parametrize("scene_dict,where,key", [
+    (PAPER_DICT, "species[0]", "name"), (PAPER_DICT, "species[0]", "diameter"),
+    (PAPER_DICT, "species[1]", "count"), (PAPER_DICT, "restitution", "pair"),
+    (PAPER_DICT, "restitution", "wall"), (PAPER_DICT, "restitution", "base"),
+    (PAPER_DICT, "container", "radius"), (BOX_DICT, "container", "lengths"),
+    (PAPER_DICT, "base", "amplitude"), (SINE_DICT, "base", "frequency"),
+    (GIVEN_DICT, "initial", "positions"), (GIVEN_DICT, "initial", "velocities"),
+])
+def test_missing_required_key(scene_dict, where, key):
+    """A table without a required key: a ValidationError naming it (was TypeError from attrs)."""
+    d = copy.deepcopy(scene_dict)
+    table = d["species"][int(where[-2])] if where.startswith("species") else d[where]
+    del table[key]
+    import tomli_w
+    for load in (Scene.from_dict, lambda d: Scene.from_toml_str(tomli_w.dumps(d))):
+        with pytest.raises(ValidationError) as info:
+            load(d)
+        assert info.value.field == f"{where}.{key}"
+        assert str(info.value).startswith(f"{where}.{key} = None is invalid: a required key: ")
+        assert str(info.value).endswith("(missing)")
+
+
+def test_missing_key_of_a_class_built_directly():
+    with pytest.raises(ValidationError, match=r"^Species\.diameter = None is invalid: a required key: a number > 0"):
+        Species.from_dict({"name": "a", "count": 1, "mass": 1.0})
+
+
+@pytest.mark.parametrize("version", [1.0, True, "1", 2, 0, [1]])
+def test_format_version_must_be_the_integer(version):
+    e = raises_on(mutate(lambda d: d.__setitem__("format_version", version)), "format_version")
+    assert "the integer 1" in str(e)
+
+
+def test_format_version_float_in_toml():
+    text = PAPER.to_toml_str().replace("format_version = 1\n", "format_version = 1.0\n")
+    with pytest.raises(ValidationError, match=r"^format_version = 1\.0 is invalid: the integer 1"):
+        Scene.from_toml_str(text)
+    assert Scene.from_toml_str(PAPER.to_toml_str()) == PAPER
+
+
+# --------------------------------------------------------------------------- rule and boundary tables
+
+CR2 = {"class": "granular_ext._rules.ConstantRestitution",
+       "pair": [[0.9, 0.9], [0.9, 0.9]], "wall": [0.7, 0.7], "base": [0.8, 0.8]}
+VR2 = dict(CR2, **{"class": "granular_ext._rules.ViscoelasticRestitution"})
+TC2 = {"class": "granular_ext._rules.TCModel", "contact_time": 1e-4, "inner": CR2}
+EB2 = {"class": "granular_ext._rules.ElasticBelow", "speed": 1e-3, "inner": VR2}
+PLANE = {"class": "granular_ext._boundaries.PlaneWall", "point": [0.0, 0.0, 0.05], "normal": [0.0, 0.0, -1.0],
+         "kind": "wall"}
+CYL = {"class": "granular_ext._boundaries.CylinderWall", "radius": 0.05}
+SAW = {"class": "granular_ext._boundaries.SawtoothBase", "amplitude": 1e-3, "frequency": 50.0, "phase": 0.0}
+SINE = {"class": "granular_ext._boundaries.SinusoidalBase", "amplitude": 1e-3, "frequency": 50.0,
+        "phase": 0.0, "tolerance": 1e-10, "max_iterations": 64}
+
+
+def _with(table, **changes):
+    t = copy.deepcopy(table)
+    for k, v in changes.items():
+        if v is None:
+            del t[k]
+        else:
+            t[k] = v
+    return t
+
+
+def _ext_scene(where, table):
+    d = copy.deepcopy(PAPER_DICT)
+    if where == "rule":
+        d["rule"] = table
+    else:
+        d["boundaries"] = [PLANE, table]
+    return d
+
+
+@pytest.mark.parametrize("where,table,field,text", [
+    # missing keys
+    ("rule", _with(CR2, pair=None), "rule.pair", "a required key"),
+    ("rule", _with(VR2, base=None), "rule.base", "a required key"),
+    ("rule", _with(TC2, contact_time=None), "rule.contact_time", "a required key"),
+    ("rule", _with(TC2, inner=_with(CR2, wall=None)), "rule.inner.wall", "a required key"),
+    ("rule", _with(EB2, inner=None), "rule.inner", "a required key"),
+    ("boundaries[1]", _with(CYL, radius=None), "boundaries[1].radius", "a required key"),
+    ("boundaries[1]", _with(PLANE, normal=None), "boundaries[1].normal", "a required key"),
+    ("boundaries[1]", _with(SAW, frequency=None), "boundaries[1].frequency", "a required key"),
+    ("boundaries[1]", _with(SINE, amplitude=None), "boundaries[1].amplitude", "a required key"),
+    # unknown keys, with the nearest valid one
+    ("rule", _with(CR2, wal=1.0), "rule.wal", "did you mean 'wall'"),
+    ("rule", _with(TC2, contact_tme=1.0), "rule.contact_tme", "did you mean 'contact_time'"),
+    ("rule", _with(EB2, inner=_with(VR2, pairs=1.0)), "rule.inner.pairs", "did you mean 'pair'"),
+    ("boundaries[1]", _with(PLANE, colour="red"), "boundaries[1].colour", "unknown key in PlaneWall"),
+    ("boundaries[1]", _with(PLANE, knd="wall"), "boundaries[1].knd", "did you mean 'kind'"),
+    ("boundaries[1]", _with(CYL, radious=1.0), "boundaries[1].radious", "did you mean 'radius'"),
+    ("boundaries[1]", _with(SAW, phse=0.1), "boundaries[1].phse", "did you mean 'phase'"),
+    ("boundaries[1]", _with(SINE, tolerence=1.0), "boundaries[1].tolerence", "did you mean 'tolerance'"),
+    # bad values
+    ("rule", _with(CR2, pair=[[2.0, 0.9], [0.9, 0.9]]), "rule.pair", "[0, 1]"),
+    ("rule", _with(CR2, wall="x"), "rule.wall", "one per species"),
+    ("rule", _with(CR2, pair=[[0.9], [0.9, 0.9]]), "rule.pair", "square"),
+    ("rule", _with(VR2, wall=[-1.0, 0.5]), "rule.wall", ">= 0"),
+    ("rule", _with(TC2, contact_time=-1.0), "rule.contact_time", ">= 0"),
+    ("rule", _with(EB2, speed="fast"), "rule.speed", ">= 0"),
+    ("rule", _with(TC2, inner=_with(CR2, base=[0.5, 1.5])), "rule.inner.base", "[0, 1]"),
+    ("rule", _with(TC2, inner={"pair": 1}), "rule.inner", "'class'"),
+    ("boundaries[1]", _with(CYL, radius=-1.0), "boundaries[1].radius", "> 0"),
+    ("boundaries[1]", _with(CYL, radius=True), "boundaries[1].radius", "> 0"),
+    ("boundaries[1]", _with(PLANE, point=[0.0, 0.0]), "boundaries[1].point", "3 finite"),
+    ("boundaries[1]", _with(PLANE, normal=[0.0, 0.0, 0.0]), "boundaries[1].normal", "non-zero"),
+    ("boundaries[1]", _with(PLANE, kind="lid"), "boundaries[1].kind", "'wall' or 'base'"),
+    ("boundaries[1]", _with(SAW, amplitude=-1e-3), "boundaries[1].amplitude", ">= 0"),
+    ("boundaries[1]", _with(SINE, frequency=0.0), "boundaries[1].frequency", "> 0"),
+    ("boundaries[1]", _with(SINE, max_iterations=0.5), "boundaries[1].max_iterations", "integer"),
+])
+def test_rule_and_boundary_tables(where, table, field, text):
+    """Every shipped rule and boundary: a missing, unknown or bad parameter is a
+    ValidationError naming its path (was KeyError / ValueError, or ignored)."""
+    e = raises_on(_ext_scene(where, table), field)
+    assert e.field == field
+    assert text in str(e)
+
+
+def test_rule_and_boundary_tables_valid():
+    for rule in (CR2, VR2, TC2, EB2):
+        Scene.from_dict(_ext_scene("rule", rule))
+    for b in (CYL, SAW, SINE):
+        Scene.from_dict(_ext_scene("boundaries[1]", b))
+
+
+def test_compiled_classes_built_directly_name_class_field():
+    cr = ConstantRestitution([[0.9]], [0.7], [0.8])
+    for make, field in [(lambda: ConstantRestitution([[2.0]], [0.5], [0.5]), "ConstantRestitution.pair"),
+                        (lambda: ViscoelasticRestitution([[0.1]], [-1.0], [0.1]), "ViscoelasticRestitution.wall"),
+                        (lambda: TCModel(3, 1e-4), "TCModel.inner"),
+                        (lambda: ElasticBelow(cr, -1.0), "ElasticBelow.speed"),
+                        (lambda: PlaneWall((0, 0), (0, 0, 1)), "PlaneWall.point"),
+                        (lambda: PlaneWall((0, 0, 0), (0, 0, 1), kind="lid"), "PlaneWall.kind"),
+                        (lambda: ConstantRestitution.from_dict({"pair": [[1.0]], "base": [1.0]}),
+                         "ConstantRestitution.wall")]:
+        with pytest.raises(ValidationError) as info:
+            make()
+        assert info.value.field == field
+        assert isinstance(info.value, ValueError)  # (what these raised before)
+
+
+class BareFromDict(CollisionRule):
+    """A user rule whose from_dict does not validate its table."""
+
+    def to_dict(self):
+        return {"c": 1.0}
+
+    @classmethod
+    def from_dict(cls, d):
+        float(d["c"])
+        return cls()
+
+
+def test_user_from_dict_errors_name_the_table():
+    d = _ext_scene("rule", {"class": f"{__name__}.BareFromDict"})
+    e = raises_on(d, "rule")
+    assert "KeyError" in str(e) and "BareFromDict.from_dict()" in str(e)
+
+
+# --------------------------------------------------------------------------- rule / boundaries objects
+
+def _two_species(**kw):
+    sp = [Species("a", 1e-3, 4, mass=1e-6), Species("b", 1e-3, 4, mass=1e-6)]
+    return Scene(sp, Restitution.uniform(2), Cylinder(0.01), base=StaticBase(), **kw)
+
+
+@pytest.mark.parametrize("value", [object(), 0.9, "ConstantRestitution", {"c": 1.0},
+                                   PlaneWall((0, 0, 1), (0, 0, -1))])
+def test_rule_must_be_a_collision_rule(value):
+    """Was accepted, and failed only at Simulation() with AttributeError."""
+    with pytest.raises(ValidationError) as info:
+        _two_species(rule=value)
+    assert info.value.field == "rule"
+    assert "granular.CollisionRule instance" in str(info.value)
+    assert "got an instance of " in str(info.value) and type(value).__qualname__ in str(info.value)
+
+
+@pytest.mark.parametrize("value", [object(), None, 1.0, ConstantRestitution([[0.9]], [0.7], [0.8])])
+def test_boundaries_must_be_boundaries(value):
+    with pytest.raises(ValidationError) as info:
+        _two_species(boundaries=[PlaneWall((0, 0, 1), (0, 0, -1)), value])
+    assert info.value.field == "boundaries[1]"
+    assert "granular.Boundary instance" in str(info.value) and "got an instance of" in str(info.value)
+
+
+@pytest.mark.parametrize("rule,field", [
+    (ConstantRestitution([[0.9]], [0.5], [0.5]), "rule.pair"),
+    (ViscoelasticRestitution([[0.1]], [0.1], [0.1]), "rule.pair"),
+    (TCModel(ConstantRestitution([[0.9]], [0.5], [0.5]), 1e-4), "rule.inner.pair"),
+    (ElasticBelow(TCModel(ConstantRestitution([[0.9]], [0.5], [0.5]), 1e-4), 1e-3), "rule.inner.inner.pair"),
+])
+def test_rule_with_fewer_species_than_the_scene(rule, field):
+    """Rejected by Scene (was accepted, then ValueError at Simulation())."""
+    with pytest.raises(ValidationError) as info:
+        _two_species(rule=rule)
+    assert info.value.field == field
+    assert "1 species, the scene has 2" in str(info.value)
+    # enough species: fine (more are allowed, as Simulation allows them)
+    _two_species(rule=ConstantRestitution([[0.9] * 3] * 3, [0.5] * 3, [0.5] * 3))
+    _two_species(rule=NoDict())            # a rule without tables: any number of species
+
+
+# --------------------------------------------------------------------------- derived quantities
+
+@pytest.mark.parametrize("kw,field", [
+    (dict(diameter=1e-3, density=1e-320), "density"),        # mass underflows to 0
+    (dict(diameter=1e-110, density=1e3), "density"),         # volume, then mass underflow
+    (dict(diameter=1e100, density=1e300), "density"),        # mass overflows
+    (dict(diameter=5e-324, mass=1.0), "diameter"),           # radius d / 2 rounds to 0
+    (dict(diameter=1e103, mass=1.0), "diameter"),            # pi d^3 / 6 overflows
+])
+def test_derived_mass_and_radius_finite_and_positive(kw, field):
+    """Species(density=1e-320) had mass 0.0 and the run gave NaN silently."""
+    with pytest.raises(ValidationError) as info:
+        Species("a", count=1, **kw)
+    assert info.value.field == f"Species.{field}"
+    d = copy.deepcopy(PAPER_DICT)
+    d["species"][0] = {"type": "Species", "name": "a", "count": 1, **kw}
+    raises_on(d, f"species[0].{field}")
+
+
+def test_tiny_but_representable_mass_is_fine():
+    assert Species("a", 1e-3, 1, density=1e-300).mass > 0
+
+
+# --------------------------------------------------------------------------- lattice placement
+
+def test_lattice_that_does_not_fit_is_rejected_at_construction():
+    """No FCC lattice site for every sphere: the error comes from Scene (it came
+    from Simulation() / initial_state() before)."""
+    kw = dict(species=[Species("a", 1e-2, 2, density=800.0), Species("b", 3.3e-3, 2, mass=3e-7)],
+              restitution=Restitution.uniform(2), container=Cylinder(0.0123), base=StaticBase())
+    with pytest.raises(ValidationError) as info:
+        Scene(**kw, initial=RandomInitial(seed=3, fill_height=0.0099, placement="lattice"))
+    assert info.value.field == "initial.placement"
+    assert "no FCC lattice with spacing > 0.01 has 4 sites" in str(info.value)
+    s = Scene(**kw, initial=RandomInitial(seed=3, fill_height=0.0099, placement="random"))
+    assert s.initial_state()[0].shape == (4, 3)
+
+
+# --------------------------------------------------------------------------- GivenInitial hash
+
+def test_given_initial_hash_agrees_with_equality():
+    """0.0 == -0.0, so the hashes agree (they differed: hash of the raw bytes)."""
+    kw = dict(species=[Species("a", 1e-3, 1, mass=1e-6)], restitution=Restitution.uniform(1),
+              container=Cylinder(0.01), base=StaticBase())
+    a = Scene(**kw, initial=GivenInitial([[0.0, 0.0, 0.005]], [[0.0, -0.0, 0.0]]))
+    b = Scene(**kw, initial=GivenInitial([[-0.0, 0.0, 0.005]], [[0.0, 0.0, -0.0]]))
+    assert a == b and hash(a) == hash(b) and len({a, b}) == 1
+    assert hash(a.initial) == hash(b.initial)
+    # digest() hashes the exact serialised values (documented): the signs of zero differ
+    assert a.digest() != b.digest()
+    assert Scene.from_toml_str(b.to_toml_str()).digest() == b.digest()
