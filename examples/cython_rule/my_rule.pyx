@@ -76,6 +76,10 @@ cdef class LinearRestitution(CollisionRule):
         return {"pair": np.asarray(self._pair).tolist(), "wall": np.asarray(self._wall).tolist(),
                 "base": np.asarray(self._base).tolist(), "slope": self.slope, "c_min": self.c_min}
 
+    def species_table(self):
+        # (the table that limits the species: Scene checks it when it is built)
+        return ("pair", np.asarray(self._pair).tolist(), self._pair.shape[0])
+
     @classmethod
     def from_dict(cls, d):
         return cls(d["pair"], d["wall"], d["base"], d.get("slope", 0.0), d.get("c_min", 0.0))
