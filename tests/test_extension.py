@@ -21,7 +21,7 @@ import pytest
 
 import granular
 from granular.boundaries import CylinderWall, PlaneWall
-from granular.errors import PythonPathWarning
+from granular.errors import PythonPathWarning, ValidationError
 from granular.rules import CollisionRule, ConstantRestitution
 from granular.scene import Cylinder, GivenInitial
 
@@ -340,6 +340,15 @@ def test_cython_rule_example_builds_and_matches_constant_restitution(my_rule):
     run_quiet(cy, events=EVENTS)
     run_quiet(ref, events=EVENTS)
     assert_same_run(ref, cy)
+
+
+@pytest.mark.build
+def test_cython_rule_example_too_few_species_is_refused_by_the_scene(my_rule):
+    """The example says which table limits its species (species_table()), so
+    a two-species scene refuses a one-species rule when it is built."""
+    scene = small_paper()
+    with pytest.raises(ValidationError, match="rule.pair"):
+        scene.evolve(rule=my_rule.LinearRestitution([[0.9]], [0.7], [0.8]))
 
 
 @pytest.mark.build
