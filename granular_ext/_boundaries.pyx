@@ -127,6 +127,11 @@ def _value_eq(a, b):
     return ka is not None and ka == _value_key(b)
 
 
+def _value_ne(a, b):
+    eq = _value_eq(a, b)
+    return eq if eq is NotImplemented else not eq
+
+
 def _value_hash(obj):
     k = _value_key(obj)
     return object.__hash__(obj) if k is None else hash(k)
@@ -243,8 +248,7 @@ cdef class Boundary:
         return _value_eq(self, other)
 
     def __ne__(self, other):
-        eq = _value_eq(self, other)
-        return eq if eq is NotImplemented else not eq
+        return _value_ne(self, other)
 
     def __hash__(self):
         return _value_hash(self)

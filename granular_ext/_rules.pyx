@@ -19,7 +19,7 @@ from libc.math cimport pow, isfinite, INFINITY
 
 from granular_ext._boundaries cimport KIND_PAIR, KIND_WALL, KIND_BASE
 from granular_ext._boundaries import (  # shared copy/pickle, validation and == helpers
-    _reconstruct, _invalid, _number, _params, _value_eq, _value_hash)
+    _reconstruct, _invalid, _number, _params, _value_eq, _value_ne, _value_hash)
 
 cnp.import_array()
 
@@ -74,8 +74,7 @@ cdef class CollisionRule:
         return _value_eq(self, other)
 
     def __ne__(self, other):
-        eq = _value_eq(self, other)
-        return eq if eq is NotImplemented else not eq
+        return _value_ne(self, other)
 
     def __hash__(self):
         return _value_hash(self)
