@@ -132,10 +132,8 @@ def _rescue_path(path):
     name = f"granular-rescued-{stamp}-{os.getpid()}-{Path(path).name or 'run'}"
     if not name.endswith(".h5"):
         name += ".h5"
-    for d in (Path.cwd(), Path(tempfile.gettempdir())):
-        if os.access(d, os.W_OK | os.X_OK):
-            return d / name
-    return Path(tempfile.gettempdir()) / name
+    here = Path.cwd()
+    return (here if os.access(here, os.W_OK | os.X_OK) else Path(tempfile.gettempdir())) / name
 
 
 def write_run_or_rescue(path, results, **kwargs):

@@ -137,6 +137,22 @@ def _value_hash(obj):
     return object.__hash__(obj) if k is None else hash(k)
 
 
+# what each constructor parameter allows (its error message, and from_dict's
+# for a missing key)
+_ALLOWED = {
+    "radius": "a finite length > 0 in metres",
+    "point": "3 finite coordinates (x, y, z) in metres",
+    "normal": "a non-zero finite 3-vector",
+    "amplitude": "a finite length >= 0 in metres",
+    "frequency": "a finite frequency > 0 in Hz",
+}
+
+
+def _required(*names):
+    """{name: what it allows} of the required parameters ``names`` (_params)."""
+    return {k: _ALLOWED[k] for k in names}
+
+
 def _kind_value(owner, kind):
     if isinstance(kind, str):
         if kind not in ("wall", "base"):
@@ -308,7 +324,7 @@ cdef class CylinderWall(CompiledBoundary):
     def __init__(self, radius):
         Boundary.__init__(self, "wall")
         self.radius = _number(type(self).__name__, "radius", radius, lambda r: r > 0.0,
-                              "a finite length > 0 in metres")
+                              _ALLOWED["radius"])
 
     def attach(self, gravity):
         Boundary.attach(self, gravity)
@@ -372,7 +388,7 @@ cdef class CylinderWall(CompiledBoundary):
 
     @classmethod
     def from_dict(cls, d):
-        d = _params(cls, d, {"radius": "a finite length > 0 in metres"})
+        d = _params(cls, d, _required("radius"))
         return cls(d["radius"])
 
     def __reduce__(self):
@@ -392,11 +408,11 @@ cdef class PlaneWall(CompiledBoundary):
     def __init__(self, point, normal, kind="wall"):
         Boundary.__init__(self, kind)
         owner = type(self).__name__
-        p = _vector3(owner, "point", point, "3 finite coordinates (x, y, z) in metres")
-        nv = _vector3(owner, "normal", normal, "a non-zero finite 3-vector")
+        p = _vector3(owner, "point", point, _ALLOWED["point"])
+        nv = _vector3(owner, "normal", normal, _ALLOWED["normal"])
         m = float(np.max(np.abs(nv)))
         if not m > 0.0:
-            raise _invalid(owner, "normal", normal, "a non-zero finite 3-vector")
+            raise _invalid(owner, "normal", normal, _ALLOWED["normal"])
         # normalised once: a vector already unit to rounding (as to_dict()
         # writes it) is kept bit for bit, so a save/load round trip is exact
         if not (0.5 <= m <= 1.0 and fabs(float(np.linalg.norm(nv)) - 1.0) <= 4.0 * DBL_EPSILON):
@@ -462,8 +478,7 @@ cdef class PlaneWall(CompiledBoundary):
 
     @classmethod
     def from_dict(cls, d):
-        d = _params(cls, d, {"point": "3 finite coordinates (x, y, z) in metres",
-                             "normal": "a non-zero finite 3-vector"}, ("kind",))
+        d = _params(cls, d, _required("point", "normal"), ("kind",))
         return cls(d["point"], d["normal"], d.get("kind", "wall"))
 
     def __reduce__(self):
@@ -482,9 +497,9 @@ cdef class VibratingBase(CompiledBoundary):
         Boundary.__init__(self, "base")
         owner = type(self).__name__
         self.amplitude = _number(owner, "amplitude", amplitude, lambda a: a >= 0.0,
-                                 "a finite length >= 0 in metres")
+                                 _ALLOWED["amplitude"])
         self.frequency = _number(owner, "frequency", frequency, lambda f: f > 0.0,
-                                 "a finite frequency > 0 in Hz")
+                                 _ALLOWED["frequency"])
         ph = _number(owner, "phase", phase, lambda f: True, "a finite fraction of a period")
         ph = ph - floor(ph)
         self.phase = ph if ph < 1.0 else 0.0     # (-1e-17 - floor(-1e-17) rounds to 1)
@@ -602,8 +617,7 @@ cdef class SawtoothBase(VibratingBase):
 
     @classmethod
     def from_dict(cls, d):
-        d = _params(cls, d, {"amplitude": "a finite length >= 0 in metres",
-                             "frequency": "a finite frequency > 0 in Hz"}, ("phase",))
+        d = _params(cls, d, _required("amplitude", "frequency"), ("phase",))
         return cls(d["amplitude"], d["frequency"], d.get("phase", 0.0))
 
     def __reduce__(self):
@@ -686,8 +700,7 @@ cdef class SinusoidalBase(VibratingBase):
 
     @classmethod
     def from_dict(cls, d):
-        d = _params(cls, d, {"amplitude": "a finite length >= 0 in metres",
-                             "frequency": "a finite frequency > 0 in Hz"},
+        d = _params(cls, d, _required("amplitude", "frequency"),
                     ("phase", "tolerance", "max_iterations"))
         return cls(d["amplitude"], d["frequency"], d.get("phase", 0.0),
                    d.get("tolerance", 1e-10), d.get("max_iterations", 64))

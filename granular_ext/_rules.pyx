@@ -317,12 +317,8 @@ def _inner_from_dict(owner, d):
         raise _invalid(owner, getattr(e, "rel", e.field), e.value, e.allowed, _hint(e)) from None
 
 
-def _type_name(obj):
-    t = type(obj)
-    return t.__qualname__ if t.__module__ == "builtins" else f"{t.__module__}.{t.__qualname__}"
-
-
 def _inner_rule(owner, inner):
+    from granular.scene import _type_name
     if not isinstance(inner, CollisionRule):
         raise _invalid(owner, "inner", inner, "a granular.CollisionRule instance",
                        f"got an instance of {_type_name(inner)}")
@@ -332,6 +328,9 @@ def _inner_rule(owner, inner):
 def _inner_table(CollisionRule inner):
     t = inner.species_table()
     return None if t is None else (f"inner.{t[0]}", t[1], t[2])
+
+
+_CONTACT_TIME = "a finite time >= 0 in seconds"
 
 
 cdef class TCModel(CollisionRule):
@@ -344,7 +343,7 @@ cdef class TCModel(CollisionRule):
         owner = type(self).__name__
         self.inner = _inner_rule(owner, inner)
         self.contact_time = _number(owner, "contact_time", contact_time, lambda x: x >= 0.0,
-                                    "a finite time >= 0 in seconds")
+                                    _CONTACT_TIME)
 
     def attach(self, int n_particles, int n_species):
         self.inner.attach(n_particles, n_species)
@@ -382,7 +381,7 @@ cdef class TCModel(CollisionRule):
     @classmethod
     def from_dict(cls, d):
         d = _params(cls, d, {"inner": "the wrapped rule's table (class = 'module.QualName', ...)",
-                             "contact_time": "a finite time >= 0 in seconds"})
+                             "contact_time": _CONTACT_TIME})
         return cls(_inner_from_dict(cls.__name__, d["inner"]), d["contact_time"])
 
     def __reduce__(self):
