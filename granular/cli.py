@@ -191,9 +191,10 @@ def cmd_run(args):
         protocol = Protocol(equilibrate=args.equilibrate, sample_every=args.sample_every, sample=args.sample,
                             equilibrate_time=args.equilibrate_time, sample_every_time=args.sample_every_time,
                             sample_time=args.sample_time)
-    except ValidationError as e:   # Protocol's fields are the flags' names
-        raise e.renamed("--" + e.field.rpartition(".")[2].replace("_", "-"),
-                        e.allowed.replace("sample_every", "--sample-every")) from None
+    except ValidationError as e:
+        from .sweep import protocol_flag_error
+
+        raise protocol_flag_error(e) from None
     grid = Grid.from_scene(scene, r_bins=args.r_bins, z_bins=args.z_bins, z_max=args.z_max)
     sim = Simulation(scene)
     progress = None if args.no_progress else TqdmProgress(file=sys.stderr)
@@ -373,18 +374,10 @@ def _add_plot(sub):
 
 
 def cmd_plot(args):
-    from pathlib import Path
-
-    from .errors import ValidationError
-    from .io import read_run
+    from .io import check_output_dir, read_run
     from .plots import plot_all
 
-    if str(args.output).strip() == "":
-        raise ValidationError("--output", args.output, "a directory for the figures (made if missing), "
-                                                       "not an empty path")
-    if Path(args.output).exists() and not Path(args.output).is_dir():
-        raise ValidationError("--output", args.output, "a directory for the figures (made if missing), "
-                                                       "but it is a file")
+    check_output_dir(args.output, field="--output", what="a directory for the figures")
     rf = read_run(args.run)
     paths = plot_all(rf, args.output)
     for path in paths:

@@ -50,7 +50,8 @@ from .errors import GranularError, ValidationError
 
 __all__ = ["Job", "PointResult", "SweepResult", "run_sweep", "default_cache_dir", "parse_scheduler",
            "parse_param", "parse_value", "set_path", "apply_params", "expand_grid", "load_grid_file",
-           "check_grids", "add_parser", "run", "CACHE_VERSION", "WORKER_SATURATION", "WorkerKilled"]
+           "check_grids", "protocol_flag_error", "add_parser", "run", "CACHE_VERSION", "WORKER_SATURATION",
+           "WorkerKilled"]
 
 #: bump when the meaning of a cached run file changes (invalidates every cache entry)
 CACHE_VERSION = 1
@@ -390,13 +391,16 @@ def run_sweep(jobs, cache_dir=None, workers=None, scheduler=None, progress=True,
               log=None):
     """Run ``jobs`` (list of :class:`Job`), reusing cached runs; returns :class:`SweepResult`.
 
-    ``cache_dir``: default :func:`default_cache_dir`.  ``workers`` /
-    ``scheduler``: see the module docstring.  ``progress``: a tqdm bar of
-    finished points.  ``log``: callable(str) for one line per finished point.
+    Every job's grid is checked first (:func:`check_grids`): a bad one
+    raises ValidationError before any point runs.  ``cache_dir``: default
+    :func:`default_cache_dir`.  ``workers`` / ``scheduler``: see the module
+    docstring.  ``progress``: a tqdm bar of finished points.  ``log``:
+    callable(str) for one line per finished point.
     """
     t0 = _time.perf_counter()
-    cache = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     jobs = list(jobs)
+    check_grids(jobs)                   # (before the keys: they convert the grid's numbers)
+    cache = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     keys = [j.key for j in jobs]
     unique = {}
     for i, k in enumerate(keys):
@@ -805,11 +809,12 @@ _GRID_FLAGS = {"Grid.r_bins": "--r-bins", "Grid.z_bins": "--z-bins", "Grid.z_max
 
 def check_grids(jobs, flags=None):
     """Build each distinct job's sampling grid (as its worker will) before
-    anything runs; a ValidationError names the flag of the grid field
-    (``flags``: {"Grid.r_bins": "--r-bins", ...}) and the point."""
+    anything runs (:func:`run_sweep` does).  A ValidationError names the
+    grid field (its flag if ``flags`` maps it: {"Grid.r_bins": "--r-bins",
+    ...}) and, where the jobs' values of it differ, the job's label."""
     from .observables import Grid
 
-    flags = _GRID_FLAGS if flags is None else flags
+    flags = {} if flags is None else flags
     seen = set()
     for j in jobs:
         k = (j.scene.digest(), j.r_bins, j.z_bins, j.z_max)
@@ -820,8 +825,21 @@ def check_grids(jobs, flags=None):
             Grid.from_scene(j.scene, r_bins=j.r_bins, z_bins=j.z_bins, z_max=j.z_max)
         except ValidationError as e:
             # (z_max is checked against the scene's base amplitude, which a point may set)
-            hint = f"point {j.label}" if e.field == "Grid.z_max" and len(jobs) > 1 and j.label else None
+            name = e.field.rpartition(".")[2]
+            varies = name == "z_max" or len({getattr(x, name, None) for x in jobs}) > 1
+            hint = f"point {j.label}" if varies and len(jobs) > 1 and j.label else None
             raise e.renamed(flags.get(e.field, e.field), hint=hint) from None
+
+
+def protocol_flag_error(error, field=None, flags_in_allowed=True):
+    """``error`` (a ValidationError of a :class:`granular.sampling.Protocol`
+    field) restated for ``field``, by default the field's command-line flag
+    (Protocol.sample_every -> --sample-every: the flags are the fields'
+    names); with ``flags_in_allowed``, "sample_every" in what is allowed
+    reads "--sample-every" too."""
+    flag = "--" + error.field.rpartition(".")[2].replace("_", "-")
+    allowed = error.allowed.replace("sample_every", "--sample-every") if flags_in_allowed else None
+    return error.renamed(flag if field is None else field, allowed)
 
 
 def _protocol(proto_opts, from_cli, grid_file):
@@ -833,13 +851,8 @@ def _protocol(proto_opts, from_cli, grid_file):
         return Protocol(**proto_opts)
     except ValidationError as e:
         name = e.field.rpartition(".")[2]
-        flag = "--" + name.replace("_", "-")
-        if name in from_cli or grid_file is None:
-            field = flag
-        else:
-            field = f"--grid {grid_file} [protocol] {name}"
-        allowed = e.allowed.replace("sample_every", "--sample-every") if "sample_every" in from_cli else None
-        raise e.renamed(field, allowed) from None
+        field = None if name in from_cli or grid_file is None else f"--grid {grid_file} [protocol] {name}"
+        raise protocol_flag_error(e, field, flags_in_allowed="sample_every" in from_cli) from None
 
 
 def run(args):
@@ -870,7 +883,7 @@ def run(args):
         label = ", ".join(f"{k}={v}" for k, v in pt.items()) or "base scene"
         jobs.append(Job(scene, protocol, args.r_bins, args.z_bins, args.z_max, label=label,
                         tags={"params": pt}))
-    check_grids(jobs)
+    check_grids(jobs, _GRID_FLAGS)      # (naming the flags; run_sweep's own check costs ~0.1 ms a point)
     print(f"granular sweep: {len(jobs)} points ({len({j.key for j in jobs})} distinct runs)", file=sys.stderr)
     res = run_sweep(jobs, cache_dir=args.cache, workers=args.workers, scheduler=args.scheduler,
                     progress=not args.no_progress)

@@ -364,7 +364,7 @@ def test_unreadable_inputs_are_one_line_errors(tmp_path, run_file, capsys):
     afile = tmp_path / "afile"
     afile.write_text("x")
     assert cli.main(["plot", str(run_file), "-o", str(afile)]) == 2
-    _one_line_error(capsys, "--output", "is a file")
+    _one_line_error(capsys, "--output", "is an existing file")
     # --traceback is taken anywhere on the line
     with pytest.raises(Exception):
         cli.main(["plot", str(run_file), "-o", str(afile), "--traceback"])
@@ -403,7 +403,20 @@ def test_checkpoint_every_and_plot_output_are_checked(tmp_path, capsys, run_file
         _one_line_error(capsys, "--checkpoint-every")
     assert not (tmp_path / "c.h5").exists() and not (tmp_path / "r.h5").exists()
     assert cli.main(["plot", str(run_file), "-o", ""]) == 2
-    _one_line_error(capsys, "--output", "not an empty path")
+    _one_line_error(capsys, "--output = ''", "a directory for the figures path (not empty)")
+
+
+def test_plot_output_is_checked_like_every_output_directory(tmp_path, capsys, run_file):
+    # (granular.io.check_output_dir: also a file where a parent directory should be, before reading the run)
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    missing_run = str(tmp_path / "no-such-run.h5")
+    assert cli.main(["plot", missing_run, "-o", str(afile)]) == 2
+    _one_line_error(capsys, f"--output = '{afile}'", "a directory for the figures, but it is an existing file")
+    assert cli.main(["plot", missing_run, "-o", str(afile / "figs")]) == 2
+    _one_line_error(capsys, f"--output = '{afile / 'figs'}'", f"a directory path, but {afile} is a file")
+    assert cli.main(["plot", str(run_file), "-o", str(tmp_path / "new" / "figs")]) == 0
+    assert any((tmp_path / "new" / "figs").iterdir())
 
 
 def test_a_seed_beyond_64_bits_is_refused_up_front(tmp_path, capsys):

@@ -265,6 +265,23 @@ def test_cache_directory_checked_before_anything_runs(tmp_path, counting):
     assert counting == []
 
 
+@pytest.mark.parametrize("r_bins, z_bins, z_max, match", [
+    (0, 10, None, "Grid.r_bins = 0 is invalid"),
+    (float("nan"), 10, None, "Grid.r_bins = nan"),          # (Job.key's int() would raise a bare ValueError)
+    (None, 10, None, "Grid.r_bins = None"),
+    (4, 2.5, None, "Grid.z_bins = 2.5"),
+    (4, 10, -1.0, "Grid.z_max = -1.0"),
+])
+def test_run_sweep_checks_every_grid_before_any_point_runs(tmp_path, counting, no_cluster, r_bins, z_bins,
+                                                            z_max, match):
+    bad = sweep.Job(tiny_scene(1), TINY, r_bins, z_bins, z_max, label="the bad one")
+    with pytest.raises(ValidationError, match=match) as e:
+        sweep.run_sweep([tiny_job(0), bad, tiny_job(2)], tmp_path / "cache", workers=0, progress=False)
+    assert "the bad one" in str(e.value)                    # (the jobs' grids differ: which job)
+    assert "--" not in str(e.value)                         # (a library call: no command-line flags)
+    assert counting == [] and not (tmp_path / "cache").exists()
+
+
 @pytest.mark.parametrize("name, text, match", [
     ("bad.toml", "this is [ not toml\n", "valid TOML"),
     ("bad.json", '{"product": ', "valid JSON"),
