@@ -112,9 +112,18 @@ cdef double py_restitution(CollisionRule rule, int kind, int i, int j, int si, i
 
 cdef double call_restitution(CollisionRule rule, bint python, int kind, int i, int j,
                              int si, int sj, double vn, double t) except? -1.0:
+    cdef double c
     if python:
         return py_restitution(rule, kind, i, j, si, sj, vn, t)
-    return rule.c_restitution(kind, i, j, si, sj, vn, t)
+    c = rule.c_restitution(kind, i, j, si, sj, vn, t)
+    if not (0.0 <= c <= 1.0):           # (NaN too) a compiled rule is checked like a Python one
+        _out_of_range(rule, c)
+    return c
+
+
+cdef int _out_of_range(CollisionRule rule, double c) except -1:
+    raise ValueError(f"{type(rule).__name__}.c_restitution returned {c!r}: "
+                     "a restitution coefficient must lie in [0, 1]")
 
 
 def _floats(owner, name, value, allowed):

@@ -352,21 +352,69 @@ def test_cython_rule_example_too_few_species_is_refused_by_the_scene(my_rule):
 
 
 @pytest.mark.build
-def test_cython_rule_example_runs_at_full_speed(my_rule):
-    scene = small_paper()
-    r = scene.restitution
+def test_cython_rule_example_runs_on_the_compiled_path(my_rule):
+    """The compiled rule is called through its cdef kernel, not the Python
+    face: no PythonPathWarning and no Python override.  (Its speed against
+    ConstantRestitution and a Python rule: benchmarks/extension_speed.py.)"""
+    from granular_ext._rules import overrides_in_python
 
-    def rate(rule):
-        best = 0.0
-        for _ in range(3):
-            sim = granular.Simulation(scene if rule is None else scene.evolve(rule=rule))
-            stats = sim.run(events=300_000)
-            best = max(best, stats.events_per_s)
-        return best
+    r = small_paper().restitution
+    rule = my_rule.LinearRestitution(r.pair, r.wall, r.base)
+    assert not overrides_in_python(rule, ("restitution",))
+    assert overrides_in_python(PyConstantRule(r.pair, r.wall, r.base), ("restitution",))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PythonPathWarning)
+        sim = granular.Simulation(small_paper().evolve(rule=rule))
+    sim.run(events=1_000)
 
-    cy = rate(my_rule.LinearRestitution(r.pair, r.wall, r.base))
-    ref = rate(None)
-    assert cy > 0.5 * ref, (cy, ref)
+
+BAD_RULE = """
+# cython: language_level=3
+from granular_ext._rules cimport CollisionRule
+
+cdef class FixedRestitution(CollisionRule):
+    cdef double value
+
+    def __init__(self, double value):
+        CollisionRule.__init__(self)
+        self.value = value
+
+    cdef double c_restitution(self, int kind, int i, int j, int si, int sj,
+                              double vn, double t) except? -1.0:
+        return self.value
+"""
+
+
+@pytest.fixture(scope="module")
+def fixed_rule(tmp_path_factory):
+    example = sys.modules.get("example_cython_rule") or _load(
+        os.path.join(EXAMPLES, "cython_rule", "build_and_run.py"), "example_cython_rule")
+    d = tmp_path_factory.mktemp("fixed_rule")
+    src = d / "fixed_rule.pyx"
+    src.write_text(BAD_RULE)
+    return example.build(str(d / "build"), source=str(src))
+
+
+@pytest.mark.build
+@pytest.mark.parametrize("value", [1.5, -0.25, math.nan])
+def test_compiled_rule_outside_zero_one_is_refused_at_its_first_impact(fixed_rule, value):
+    """A compiled rule's coefficient is checked like a Python rule's: a value
+    outside [0, 1] (or NaN) stops the run with the rule's name and the value,
+    before the impact changes any velocity."""
+    sim = granular.Simulation(small_paper().evolve(rule=fixed_rule.FixedRestitution(value)))
+    v0 = sim.velocities.copy()
+    with pytest.raises(ValueError, match=r"FixedRestitution\.c_restitution returned .*must lie in \[0, 1\]"):
+        sim.run(events=10_000)
+    assert sim.ledger.count.sum() == 0          # (no impact was made)
+    assert np.all(np.isfinite(sim.velocities)) and v0.shape == sim.velocities.shape
+
+
+@pytest.mark.build
+def test_compiled_rule_inside_zero_one_runs(fixed_rule):
+    sim = granular.Simulation(small_paper().evolve(rule=fixed_rule.FixedRestitution(1.0)))
+    sim.run(events=5_000)
+    sim.check()
+    assert sim.ledger.count.sum() > 0
 
 
 @pytest.mark.build

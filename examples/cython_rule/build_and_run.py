@@ -22,9 +22,10 @@ import warnings
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def build(build_dir: str | None = None, quiet: bool = True):
-    """Compile my_rule.pyx into ``build_dir`` (default: a new temporary
-    directory) and return the imported module."""
+def build(build_dir: str | None = None, quiet: bool = True, source: str | None = None):
+    """Compile my_rule.pyx (or the rule module ``source``, a .pyx path) into
+    ``build_dir`` (default: a new temporary directory) and return the
+    imported module."""
     import numpy as np
     from Cython.Build import cythonize
     from setuptools import Distribution, Extension
@@ -33,7 +34,9 @@ def build(build_dir: str | None = None, quiet: bool = True):
     import granular_ext
 
     build_dir = build_dir or tempfile.mkdtemp(prefix="granular_cython_rule_")
-    ext = Extension("my_rule", [os.path.join(HERE, "my_rule.pyx")],
+    source = source or os.path.join(HERE, "my_rule.pyx")
+    name = os.path.splitext(os.path.basename(source))[0]
+    ext = Extension(name, [source],
                     include_dirs=[granular_ext.get_include(), np.get_include()],
                     define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
                     extra_compile_args=[] if sys.platform == "win32" else ["-O2", "-ffp-contract=off"])
@@ -45,10 +48,10 @@ def build(build_dir: str | None = None, quiet: bool = True):
     cmd.build_temp = os.path.join(build_dir, "tmp")
     cmd.ensure_finalized()
     cmd.run()
-    path = cmd.get_ext_fullpath("my_rule")
-    spec = importlib.util.spec_from_file_location("my_rule", path)
+    path = cmd.get_ext_fullpath(name)
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
-    sys.modules["my_rule"] = module
+    sys.modules[name] = module
     spec.loader.exec_module(module)
     return module
 
