@@ -8,7 +8,10 @@ bit** as if it had never stopped.
 
 Files are written to a temporary file in the same directory, flushed, fsynced
 and renamed over the old one (``os.replace``), so a kill at any moment leaves
-either the previous complete checkpoint or the new one, never a torn file.
+either the previous complete checkpoint or the new one, never a torn file
+(:func:`granular.io.atomic_h5`; it also removes a killed write's leftover).
+Every dataset carries a checksum (:func:`granular.io.create_dataset`), the
+pickled sampler included: a flipped bit is a CorruptFileError.
 
 >>> with Checkpointer("run.ckpt.h5", every=60.0) as ck:     # doctest: +SKIP
 ...     sim.run(time=100.0, callback=ck)                     # SIGINT/SIGTERM -> checkpoint, then stop
@@ -50,22 +53,29 @@ class Interrupted(GranularError, KeyboardInterrupt):
 
 
 def _write_tree(group, mapping):
+    from .io import create_dataset
+
     for key, value in mapping.items():
         if isinstance(value, dict):
             _write_tree(group.create_group(str(key)), value)
         else:
-            group.create_dataset(str(key), data=np.asarray(value))
+            create_dataset(group, str(key), value)
 
 
-def _read_tree(group):
-    return {k: (_read_tree(v) if isinstance(v, h5py.Group) else v[()]) for k, v in group.items()}
+def _read_tree(group, path=None):
+    """The arrays under ``group``, each checked against its checksum
+    (:func:`granular.io.read_dataset`)."""
+    from .io import read_dataset
+
+    return {k: (_read_tree(v, path) if isinstance(v, h5py.Group) else read_dataset(v, path=path))
+            for k, v in group.items()}
 
 
 def save_checkpoint(path, sim, sampler=None) -> Path:
     """Write ``sim``'s complete state to ``path`` atomically (and, for a
     sampling run, the :class:`granular.sampling.Sampler`'s accumulators)."""
     from . import __version__
-    from .io import atomic_h5
+    from .io import atomic_h5, create_dataset
     from .sampling import scene_to_toml_text
     from .simulation import ENGINE_VERSION
 
@@ -78,7 +88,7 @@ def save_checkpoint(path, sim, sampler=None) -> Path:
         f.attrs["scene_toml"] = scene_to_toml_text(sim.scene)
         _write_tree(f.create_group("state"), sim.get_state())
         if sampler is not None:
-            f.create_dataset("sampler", data=np.void(pickle.dumps(sampler, protocol=5)))
+            create_dataset(f, "sampler", np.void(pickle.dumps(sampler, protocol=5)))
         f.attrs["complete"] = True
     return Path(path)
 
@@ -90,10 +100,11 @@ def load_checkpoint(path):
     truncated, corrupt or foreign file, one of a newer format than this
     version reads, a state array that is missing or of the wrong shape or
     dtype, or a stored scene that is not the one the state was taken from.
-    Warns (:class:`EngineVersionWarning`) when another engine version, or one
-    that did not record its version, wrote the file: the run then does not
-    continue bit for bit.  A sampling state is unpickled as data: only the
-    classes a Sampler holds may be named in it.
+    Warns (:class:`EngineVersionWarning`, once per file in a process) when
+    another engine version, or one that did not record its version, wrote
+    the file: the run then does not continue bit for bit.  A dataset failing
+    its checksum is a CorruptFileError naming it.  A sampling state is
+    unpickled as data: only the classes a Sampler holds may be named in it.
     """
     return _load(path)[0]
 
@@ -203,6 +214,41 @@ def _load_sampler(path, raw, scene):
     return sampler
 
 
+#: (file, category, message) of the load-time warnings already given in this process
+_WARNED: set = set()
+
+
+def _warn_once(path, text, category):
+    """Warn ``f"{path}: {text}"`` once per file and message in this process.
+
+    A resume loop on one old checkpoint hears it once: the warnings
+    registry alone repeats it from each call site and after any change of
+    the filters (each ``catch_warnings`` block, granular's own included).
+    A filter asking for every occurrence ("always", "error") still gets it
+    every time, and one that raised leaves the file unmarked."""
+    try:
+        key = (str(Path(path).resolve()), category, text)
+    except (OSError, RuntimeError):
+        key = (str(path), category, text)
+    message = f"{path}: {text}"
+    if key in _WARNED and not _every_time(message, category):
+        return
+    warnings.warn(message, category, stacklevel=5)
+    _WARNED.add(key)
+
+
+def _every_time(message, category):
+    """Whether a warning filter that may apply asks for every occurrence of
+    this warning (in doubt -- a filter of some module or line -- yes)."""
+    for action, msg, cat, mod, lineno in warnings.filters:
+        if (msg is None or msg.match(message)) and issubclass(category, cat):
+            if action in ("always", "error"):
+                return True
+            if mod is None and not lineno:      # applies to every caller: it decides
+                return False
+    return False
+
+
 def _check_versions(path, attrs):
     """Refuse a checkpoint of a newer format than this code reads; warn when
     another (or an unrecorded) engine version wrote it."""
@@ -226,14 +272,14 @@ def _check_versions(path, attrs):
                                "version that wrote it or a newer one")
     engine = attrs.get("engine_version")
     if engine is None:
-        warnings.warn(f"{path}: the checkpoint does not record the engine version that wrote it (written "
-                      f"by granular {written_by}, before engine versions were recorded); this engine is "
-                      f"{ENGINE_VERSION}: if they differ, the resumed run is not bit for bit the run an "
-                      "uninterrupted engine would have made", EngineVersionWarning, stacklevel=4)
+        _warn_once(path, f"the checkpoint does not record the engine version that wrote it (written by "
+                         f"granular {written_by}, before engine versions were recorded); this engine is "
+                         f"{ENGINE_VERSION}: if they differ, the resumed run is not bit for bit the run an "
+                         "uninterrupted engine would have made", EngineVersionWarning)
     elif _attr_text(engine, "?") != ENGINE_VERSION:
-        warnings.warn(f"{path}: the checkpoint was written by engine {_attr_text(engine, '?')}, this is "
-                      f"engine {ENGINE_VERSION}: the run resumes from the same state, but not bit for bit "
-                      "(the engines' trajectories differ)", EngineVersionWarning, stacklevel=4)
+        _warn_once(path, f"the checkpoint was written by engine {_attr_text(engine, '?')}, this is engine "
+                         f"{ENGINE_VERSION}: the run resumes from the same state, but not bit for bit "
+                         "(the engines' trajectories differ)", EngineVersionWarning)
     return written_by
 
 
@@ -268,14 +314,15 @@ def _check_scene_digests(path, scene, state, written_by):
     except Exception:  # noqa: BLE001 - unreadable digests: as if differing
         same = False
     if not same:
-        warnings.warn(f"{path}: the scene stored in the checkpoint does not match the digests its state "
-                      f"records; it was written by granular {written_by} (this is {__version__}), whose "
-                      "scene serialisation may differ, so an edit of the scene cannot be told apart: "
-                      "loading it without the check", CheckpointWarning, stacklevel=4)
+        _warn_once(path, f"the scene stored in the checkpoint does not match the digests its state records; "
+                         f"it was written by granular {written_by} (this is {__version__}), whose scene "
+                         "serialisation may differ, so an edit of the scene cannot be told apart: loading "
+                         "it without the check", CheckpointWarning)
         state.pop("scene_digest", None)
 
 
 def _load(path, want_sampler=False):
+    from .io import read_dataset
     from .sampling import scene_from_toml_text
     from .simulation import Simulation
 
@@ -296,14 +343,14 @@ def _load(path, want_sampler=False):
             text = f.attrs["scene_toml"]
             if "state" not in f or not isinstance(f["state"], h5py.Group):
                 raise CorruptFileError(f"{path}: no /state group (the simulation's state)")
-            state = _read_tree(f["state"])
+            state = _read_tree(f["state"], path)
             if want_sampler and "sampler" in f:
                 ds = f["sampler"]
                 if not isinstance(ds, h5py.Dataset) or ds.shape != () or ds.dtype.kind != "V":
                     raise CorruptFileError(f"{path}: /sampler is not the opaque dataset of a sampling "
                                            f"state ({type(ds).__name__} of shape "
                                            f"{getattr(ds, 'shape', None)}, dtype {getattr(ds, 'dtype', None)})")
-                raw = ds[()].tobytes()
+                raw = read_dataset(ds, path=path).tobytes()
     except CorruptFileError:
         raise
     except (OSError, KeyError, ValueError, TypeError, RuntimeError, EOFError) as e:

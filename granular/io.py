@@ -22,10 +22,20 @@ Layout (``format="granular-run"``, ``format_version=1``)::
 
 :func:`write_run` writes to a temporary file in the destination directory,
 flushes, fsyncs and ``os.replace``-s it over the destination, so a crash
-leaves either the old file or the new one, never a partial file.
+leaves either the old file or the new one, never a partial file.  A write
+killed outright (SIGKILL, power loss) leaves its temporary,
+``.<name>.<host>.<pid>.<random>.tmp`` beside the destination; the next write
+of that destination removes it once its writer is provably gone (see
+:func:`atomic_h5`).
+
+Every dataset with elements carries a Fletcher-32 checksum (the HDF5
+filter, after compression; a scalar one, which HDF5 cannot filter, a CRC-32
+of its bytes in its attribute ``crc32``), and files use the HDF5 1.10 format
+(HDF5 >= 1.10 reads them), whose object headers are checksummed too.
 :func:`read_run` returns a :class:`RunFile`; any truncated, corrupt or
-foreign file raises :class:`granular.errors.CorruptFileError` naming the
-path and the problem.
+foreign file, or a dataset failing its checksum, raises
+:class:`granular.errors.CorruptFileError` naming the path (and the dataset)
+and the problem.  Files written before checksums read as before.
 """
 
 from __future__ import annotations
@@ -34,7 +44,12 @@ import datetime as _dt
 import contextlib
 import json
 import os
+import re
+import socket
+import stat
 import tempfile
+import time
+import zlib
 from pathlib import Path
 
 import h5py
@@ -45,7 +60,7 @@ from .errors import CorruptFileError, ValidationError, one_line
 from .sampling import Protocol, Results, Snapshots, SpeciesInfo, scene_from_toml_text
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "write_run", "write_run_or_rescue", "check_output_path",
-           "read_run", "RunFile"]
+           "read_run", "RunFile", "stale_temporaries"]
 
 FORMAT = "granular-run"
 FORMAT_VERSION = 1
@@ -65,6 +80,63 @@ def _json(obj):
     return json.dumps(obj, default=default)
 
 
+#: the HDF5 file format written (``libver`` of h5py.File): 1.10's, whose
+#: superblock, object headers and chunk indexes carry checksums and whose
+#: datasets stored in one chunk need no chunk B-tree (the 1.8 format's index
+#: would double a small run file once every dataset is chunked for its checksum)
+LIBVER = ("v110", "latest")
+#: the attribute holding the CRC-32 of a scalar dataset's bytes
+CRC_ATTR = "crc32"
+_ONE_CHUNK = 4 << 20        # bytes: a dataset up to this size is stored (and checksummed) as one chunk
+
+
+def _crc32(value, dtype):
+    """The CRC-32 of ``value`` as stored in a dataset of ``dtype`` (a
+    fixed-length string with its padding, a number in the file's byte order)."""
+    return zlib.crc32(np.asarray(value, dtype=dtype).tobytes())
+
+
+def create_dataset(group, name, data, *, chunks=None, compression=None):
+    """``group[name] = data`` with a checksum: the Fletcher-32 filter (after
+    ``compression``) on a dataset with elements, chunked as ``chunks`` or, by
+    default, in one chunk (h5py's guess above 4 MiB); a scalar, which HDF5
+    cannot chunk, gets the CRC-32 of its bytes in attribute ``crc32``; an
+    empty one holds no data to check."""
+    a = np.asarray(data)
+    if a.ndim and a.size:
+        if chunks is None:
+            chunks = a.shape if a.nbytes <= _ONE_CHUNK else True
+        return group.create_dataset(name, data=a, chunks=chunks, compression=compression, fletcher32=True)
+    ds = group.create_dataset(name, data=a)
+    if a.ndim == 0 and ds.dtype.kind != "O":
+        ds.attrs[CRC_ATTR] = np.uint32(_crc32(a, ds.dtype))
+    return ds
+
+
+def read_dataset(ds, index=(), path=None):
+    """``ds[index]``, checked: a dataset failing its checksum (Fletcher-32,
+    or the CRC-32 of a scalar), or otherwise unreadable, is a
+    :class:`~granular.errors.CorruptFileError` naming the file (``path``,
+    else the dataset's) and the dataset.  One without a checksum (a file
+    written before them) reads unchecked."""
+    where = f"{ds.file.filename if path is None else path}: dataset {ds.name}"
+    try:
+        value = ds[index]
+    except OSError as e:
+        why = ("fails its Fletcher-32 checksum: its stored bytes were altered"
+               if ds.fletcher32 and "filter" in str(e) else "is unreadable")
+        raise CorruptFileError(f"{where} {why} ({one_line(e)}); the file is damaged") from e
+    if isinstance(index, tuple) and not index and ds.shape == () and CRC_ATTR in ds.attrs:
+        try:
+            ok = _crc32(value, ds.dtype) == int(ds.attrs[CRC_ATTR])
+        except (TypeError, ValueError, OSError):
+            ok = False
+        if not ok:
+            raise CorruptFileError(f"{where} fails its CRC-32 checksum (attribute {CRC_ATTR}): its stored "
+                                   "bytes were altered; the file is damaged")
+    return value
+
+
 def _write_tree(group, mapping):
     for key, value in mapping.items():
         key = str(key)
@@ -75,17 +147,17 @@ def _write_tree(group, mapping):
         elif isinstance(value, (str, bytes)):
             group.attrs[key] = value
         else:
-            group.create_dataset(key, data=np.asarray(value))
+            create_dataset(group, key, value)
 
 
-def _read_tree(group):
+def _read_tree(group, path=None):
     out = {}
     for key, value in group.attrs.items():
         if isinstance(value, bytes):
             value = value.decode()
         out[key] = None if isinstance(value, str) and value == "__none__" else value
     for key, item in group.items():
-        out[key] = _read_tree(item) if isinstance(item, h5py.Group) else item[()]
+        out[key] = _read_tree(item, path) if isinstance(item, h5py.Group) else read_dataset(item, path=path)
     return out
 
 
@@ -202,15 +274,101 @@ def _umask():
     return mask
 
 
+_NAME_MAX = 255             # bytes in a file name (POSIX NAME_MAX of the usual file systems)
+_RANDOM = 8                 # characters tempfile.mkstemp puts between prefix and suffix
+#: a temporary of :func:`atomic_h5`: ``.<name>.<host>.<pid>.<random>.tmp``
+_TMP_NAME = re.compile(r"\.(?P<base>.+)\.(?P<host>[A-Za-z0-9-]{1,32})\.(?P<pid>[1-9][0-9]{0,9})"
+                       r"\.[A-Za-z0-9_]+\.tmp")
+#: seconds a dead writer's temporary must lie untouched before it is removed
+#: (a guard against a writer whose pid this process cannot see: another PID
+#: namespace on a host of the same name)
+STALE_AFTER = 60.0
+
+
+def _host():
+    """This host's name as it appears in a temporary's name."""
+    return re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:32] or "localhost"
+
+
+def _tmp_prefix(name, host, pid):
+    """The start of the name of a temporary written for the file ``name`` by
+    process ``pid`` on ``host`` (``name`` shortened to keep the whole within
+    NAME_MAX)."""
+    tail = f".{host}.{pid}."
+    return f".{name[:_NAME_MAX - 1 - len(tail) - _RANDOM - len('.tmp')]}{tail}"
+
+
+def _alive(pid):
+    """Whether process ``pid`` may exist (only a certain 'no such process' is False)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except Exception:  # noqa: BLE001 - PermissionError (another user's process) or any doubt: alive
+        return True
+    return True
+
+
+def stale_temporaries(path):
+    """The temporaries that killed writes of ``path`` left (SIGKILL, power
+    loss): files named by :func:`atomic_h5` for ``path``, by a process of
+    this host that no longer exists, regular files of this user, untouched
+    for :data:`STALE_AFTER` seconds.  Anything else -- a live writer's, another
+    host's, another user's, a name of another form -- is not listed."""
+    if os.name != "posix":
+        return []
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    host, uid, now = _host(), os.getuid(), time.time()
+    out = []
+    try:
+        entries = list(os.scandir(directory))
+    except OSError:
+        return out
+    for entry in entries:
+        m = _TMP_NAME.fullmatch(entry.name)
+        if m is None or m["host"] != host:
+            continue
+        base = m["base"]
+        if base != path.name and not (len(entry.name) == _NAME_MAX and path.name.startswith(base)):
+            continue
+        if _alive(int(m["pid"])):
+            continue
+        try:
+            st = entry.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if stat.S_ISREG(st.st_mode) and st.st_uid == uid and now - st.st_mtime >= STALE_AFTER:
+            out.append(Path(entry.path))
+    return out
+
+
+def _remove_stale_temporaries(path):
+    for tmp in stale_temporaries(path):
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+
+
 @contextlib.contextmanager
 def atomic_h5(path):
     """Open a temporary HDF5 file beside ``path`` for writing; on success it is
     flushed, fsynced and renamed over ``path`` (``os.replace``), on any error
-    removed.  A kill at any moment leaves the old file or the new one, whole."""
+    removed.  A kill at any moment leaves the old file or the new one, whole.
+
+    The temporary is ``.<name>.<host>.<pid>.<random>.tmp``; one left by a
+    killed write is removed by the next write of ``path``
+    (:func:`stale_temporaries`: its writer provably gone) before it starts, so
+    leftovers do not pile up or fill the disk."""
     path = Path(path)
     directory = path.parent if str(path.parent) else Path(".")
     directory.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    _remove_stale_temporaries(path)
+    fd, tmp = tempfile.mkstemp(prefix=_tmp_prefix(path.name, _host(), os.getpid()), suffix=".tmp",
+                               dir=directory)
     os.close(fd)
     # (mkstemp makes the file 0600: give it the mode a new file would get, or
     # the mode of the file it replaces)
@@ -219,7 +377,7 @@ def atomic_h5(path):
     except OSError:
         pass
     try:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w", libver=LIBVER) as f:
             yield f
             f.flush()
         with open(tmp, "rb+") as fh:
@@ -274,11 +432,11 @@ def _write_contents(f, results, checkpoint, snapshots, scene_toml, compression):
     lg = f.create_group("ledger")
     if results.ledger is not None:
         led = results.ledger
-        lg.create_dataset("count", data=np.asarray(led.count, dtype=np.int64))
-        lg.create_dataset("energy", data=np.asarray(led.energy, dtype=np.float64))
-        lg.create_dataset("time", data=float(led.time))
+        create_dataset(lg, "count", np.asarray(led.count, dtype=np.int64))
+        create_dataset(lg, "energy", np.asarray(led.energy, dtype=np.float64))
+        create_dataset(lg, "time", np.float64(led.time))
         if led.n_per_species is not None:
-            lg.create_dataset("n_per_species", data=np.asarray(led.n_per_species, dtype=np.int64))
+            create_dataset(lg, "n_per_species", np.asarray(led.n_per_species, dtype=np.int64))
         lg.attrs["kinds"] = _json(list(led.kinds))
 
     fg = f.create_group("fields")
@@ -293,12 +451,12 @@ def _write_contents(f, results, checkpoint, snapshots, scene_toml, compression):
         stderr = np.asarray(est.stderr, dtype=np.float64)
         if mean.shape != stderr.shape:
             raise ValueError(f"field {name}: mean {mean.shape} and stderr {stderr.shape} differ")
-        g.create_dataset("mean", data=mean)
-        g.create_dataset("stderr", data=stderr)
+        create_dataset(g, "mean", mean)
+        create_dataset(g, "stderr", stderr)
 
     sg = f.create_group("series")
     for name, arr in (results.series or {}).items():
-        sg.create_dataset(name, data=np.asarray(arr))
+        create_dataset(sg, name, arr)
 
     snaps = snapshots if snapshots is not None else results.snapshots
     if snaps is not None and len(snaps):
@@ -307,12 +465,12 @@ def _write_contents(f, results, checkpoint, snapshots, scene_toml, compression):
         pos = np.asarray(snaps.positions, dtype=np.float32)
         vel = np.asarray(snaps.velocities, dtype=np.float32)
         chunks = (1,) + pos.shape[1:] if T else None
-        g.create_dataset("time", data=np.asarray(snaps.time, dtype=np.float64))
-        g.create_dataset("positions", data=pos, chunks=chunks, compression=compression)
-        g.create_dataset("velocities", data=vel, chunks=chunks, compression=compression)
-        g.create_dataset("species", data=np.asarray(snaps.species, dtype=np.int32))
-        g.create_dataset("radii", data=np.asarray(snaps.radii, dtype=np.float64))
-        g.create_dataset("base_height", data=np.asarray(snaps.base_height, dtype=np.float64))
+        create_dataset(g, "time", np.asarray(snaps.time, dtype=np.float64))
+        create_dataset(g, "positions", pos, chunks=chunks, compression=compression)
+        create_dataset(g, "velocities", vel, chunks=chunks, compression=compression)
+        create_dataset(g, "species", np.asarray(snaps.species, dtype=np.int32))
+        create_dataset(g, "radii", np.asarray(snaps.radii, dtype=np.float64))
+        create_dataset(g, "base_height", np.asarray(snaps.base_height, dtype=np.float64))
 
     if checkpoint is not None:
         _write_tree(f.create_group("checkpoint"), dict(checkpoint))
@@ -378,8 +536,10 @@ class RunFile:
             with self._open() as f:
                 try:
                     g = f["snapshots"]
-                    self._snapshots = Snapshots(g["time"][()], g["positions"][()], g["velocities"][()],
-                                                g["species"][()], g["radii"][()], g["base_height"][()])
+                    self._snapshots = Snapshots(*(read_dataset(g[k], path=self.path) for k in (
+                        "time", "positions", "velocities", "species", "radii", "base_height")))
+                except CorruptFileError:
+                    raise
                 except (KeyError, OSError, ValueError) as e:
                     raise CorruptFileError(f"{self.path}: /snapshots unreadable ({e})") from e
         return self._snapshots
@@ -391,9 +551,14 @@ class RunFile:
         with self._open() as f:
             try:
                 g = f["snapshots"]
-                return {"time": float(g["time"][i]), "positions": g["positions"][i],
-                        "velocities": g["velocities"][i], "base_height": float(g["base_height"][i]),
-                        "species": g["species"][()], "radii": g["radii"][()]}
+
+                def read(key, index=()):
+                    return read_dataset(g[key], index, path=self.path)
+                return {"time": float(read("time", i)), "positions": read("positions", i),
+                        "velocities": read("velocities", i), "base_height": float(read("base_height", i)),
+                        "species": read("species"), "radii": read("radii")}
+            except CorruptFileError:
+                raise
             except (KeyError, OSError) as e:
                 raise CorruptFileError(f"{self.path}: /snapshots unreadable ({e})") from e
 
@@ -405,7 +570,9 @@ class RunFile:
         if self._checkpoint is None:
             with self._open() as f:
                 try:
-                    self._checkpoint = _read_tree(f["checkpoint"])
+                    self._checkpoint = _read_tree(f["checkpoint"], self.path)
+                except CorruptFileError:
+                    raise
                 except (KeyError, OSError, ValueError) as e:
                     raise CorruptFileError(f"{self.path}: /checkpoint unreadable ({e})") from e
         return self._checkpoint
@@ -470,7 +637,7 @@ def _read_contents(path, f):
     for name, g in fg.items():
         if not isinstance(g, h5py.Group) or "mean" not in g or "stderr" not in g:
             raise CorruptFileError(f"{path}: /fields/{name} lacks mean/stderr")
-        mean, stderr = g["mean"][()], g["stderr"][()]
+        mean, stderr = read_dataset(g["mean"], path=path), read_dataset(g["stderr"], path=path)
         if np.shape(mean) != np.shape(stderr):
             raise CorruptFileError(f"{path}: /fields/{name} mean {np.shape(mean)} and stderr "
                                    f"{np.shape(stderr)} differ")
@@ -491,13 +658,14 @@ def _read_contents(path, f):
                                        f"for the stored species")
             if key != "n_per_species" and key not in lg:
                 raise CorruptFileError(f"{path}: /ledger lacks {key}")
-        nps = lg["n_per_species"][()] if "n_per_species" in lg else None
-        ledger = obs.LedgerData(lg["count"][()], lg["energy"][()], float(lg["time"][()]), nps)
+        nps = read_dataset(lg["n_per_species"], path=path) if "n_per_species" in lg else None
+        ledger = obs.LedgerData(read_dataset(lg["count"], path=path), read_dataset(lg["energy"], path=path),
+                                float(read_dataset(lg["time"], path=path)), nps)
     counters = {}
     for k, v in f["counters"].attrs.items():
         counters[k] = v.item() if isinstance(v, np.generic) else _attr_str(v)
     toml = f["scene"].attrs.get("toml")
-    series = {k: v[()] for k, v in f["series"].items()} if "series" in f else {}
+    series = {k: read_dataset(v, path=path) for k, v in f["series"].items()} if "series" in f else {}
     if series:
         n = np.shape(series.get("time", ()))
         for key, want in (("time", n), ("T", n + (S,))):

@@ -509,3 +509,108 @@ def test_granular_run_survives_a_failed_periodic_checkpoint(tmp_path, monkeypatc
                        "--no-progress"])
     assert rc == 0, capsys.readouterr().err
     assert read_run(out).results.n_samples > 0
+
+
+# ---------------------------------------------------------------------------
+# checksums; load-time warnings once per file
+# ---------------------------------------------------------------------------
+
+def _flip_bit(path, name, which=0.5):
+    """Flip one bit in the stored bytes of dataset ``name`` of ``path``."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        ds = f[name]
+        if ds.chunks is not None:
+            info = ds.id.get_chunk_info(0)
+            offset, size = info.byte_offset, info.size
+        else:
+            offset, size = ds.id.get_offset(), ds.id.get_storage_size()
+    with open(path, "r+b") as fh:
+        fh.seek(offset + int(size * which))
+        byte = fh.read(1)
+        fh.seek(offset + int(size * which))
+        fh.write(bytes([byte[0] ^ 0x04]))
+    return path
+
+
+@pytest.mark.parametrize("name", ["state/P", "state/E", "state/head", "state/shell", "sampler"])
+def test_a_flipped_bit_in_a_checkpoint_is_corrupt(tmp_path, name):
+    """A bit flipped in a state array or in the pickled sampler is a
+    CorruptFileError naming the file and the dataset (a checksum), not a
+    resumed run from silently altered numbers."""
+    from granular.checkpoint import load_sampling_checkpoint
+
+    path = _sampling_checkpoint(tmp_path / "c.h5")
+    load_sampling_checkpoint(path)
+    _flip_bit(path, name)
+    with pytest.raises(CorruptFileError, match="checksum") as e:
+        load_sampling_checkpoint(path)
+    assert str(path) in str(e.value) and f"dataset /{name}" in str(e.value)
+
+
+def test_a_checkpoint_without_checksums_still_loads(tmp_path):
+    """A checkpoint written before checksums (contiguous datasets, no
+    filters, no CRC attributes) resumes bit for bit as before."""
+    import h5py
+
+    from granular.checkpoint import load_sampling_checkpoint
+
+    new = _sampling_checkpoint(tmp_path / "new.h5")
+    old = tmp_path / "old.h5"
+    with h5py.File(new, "r") as a, h5py.File(old, "w") as b:
+        def copy(name, obj):
+            g = b.require_group(name) if isinstance(obj, h5py.Group) else b.create_dataset(name, data=obj[()])
+            for k, v in obj.attrs.items():
+                if k != "crc32":
+                    g.attrs[k] = v
+        for k, v in a.attrs.items():
+            b.attrs[k] = v
+        a.visititems(copy)
+        assert not b["state/P"].fletcher32 and "crc32" not in b["sampler"].attrs
+    (s1, p1), (s2, p2) = load_sampling_checkpoint(new), load_sampling_checkpoint(old)
+    assert p2.n == p1.n and p2.phase == p1.phase
+    s1.run(events=1000)
+    s2.run(events=1000)
+    _same(s1, s2)
+
+
+def test_an_old_checkpoint_warns_once_per_file(tmp_path, monkeypatch):
+    """Loading one old checkpoint again and again (a resume loop) warns once
+    per file in a process, even after the filters changed in between
+    (every catch_warnings block resets Python's once-per-call-site registry,
+    and granular's sampling has such blocks) or from another call site; a
+    filter asking for every occurrence still gets each."""
+    import warnings
+
+    from granular.checkpoint import EngineVersionWarning
+
+    sim = _ran()
+
+    def drop_engine(f):
+        del f.attrs["engine_version"]
+
+    old = _edit(save_checkpoint(tmp_path / "old.h5", sim), drop_engine)
+    other = _edit(save_checkpoint(tmp_path / "other.h5", sim),
+                  lambda f: f.attrs.__setitem__("engine_version", "0.1.0+loop9"))
+    monkeypatch.chdir(tmp_path)
+    with warnings.catch_warnings(record=True) as log:
+        warnings.resetwarnings()
+        warnings.simplefilter("default")            # Python's default action for a UserWarning
+        for _ in range(3):
+            load_checkpoint(old)
+            with warnings.catch_warnings():         # (as granular.observables does, while sampling)
+                warnings.simplefilter("ignore", RuntimeWarning)
+        load_checkpoint(old)                        # another call site
+        load_checkpoint("old.h5")                   # the same file, named relatively
+        load_checkpoint(other)                      # another file: its own warning
+        load_checkpoint(other)
+    assert [(type(w.message), str(w.message).split(": ")[0]) for w in log] == [
+        (EngineVersionWarning, str(old)), (EngineVersionWarning, str(other))]
+    with pytest.warns(EngineVersionWarning, match="does not record the engine version"):   # ("always")
+        load_checkpoint(old)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", EngineVersionWarning)
+        for _ in range(2):
+            with pytest.raises(EngineVersionWarning):
+                load_checkpoint(old)

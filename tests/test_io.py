@@ -403,3 +403,195 @@ def test_written_files_get_the_usual_mode(tmp_path, results):
         assert os.stat(path).st_mode & 0o777 == 0o640
     finally:
         os.umask(old)
+
+
+# --------------------------------------- leftovers of killed writes, checksums
+
+_STUCK_WRITER = """
+import sys, time
+import granular.io as gio
+from granular.sampling import synthetic_results
+real = gio._write_contents
+def stuck(f, *args, **kwargs):
+    real(f, *args, **kwargs)
+    f.flush()
+    print("writing", flush=True)
+    time.sleep(600)
+gio._write_contents = stuck
+gio.write_run(sys.argv[1], synthetic_results(5, seed=1))
+"""
+
+
+def _stuck_writer(path):
+    """A process stopped inside write_run(path), its temporary on disk."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-c", _STUCK_WRITER, str(path)], stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "writing"
+    return p
+
+
+def _age(paths, seconds=3600):
+    import time
+
+    for p in paths:
+        os.utime(p, (time.time() - seconds,) * 2)
+
+
+def test_a_killed_writes_temporary_is_removed_by_the_next_write(tmp_path, results):
+    """A SIGKILL mid-write leaves a hidden temporary; the next write of the
+    same file removes it once its writer is gone, never a live writer's."""
+    import signal
+
+    path = tmp_path / "run.h5"
+    writer = _stuck_writer(path)
+    try:
+        left = [p for p in tmp_path.iterdir() if p.name != "run.h5"]
+        assert len(left) == 1 and left[0].name.startswith(".run.h5.") and left[0].name.endswith(".tmp")
+        assert f".{writer.pid}." in left[0].name            # (the name says whose it is)
+        _age(left)
+        write_run(path, results)                            # the writer lives: its file stays
+        assert left[0].exists()
+    finally:
+        writer.send_signal(signal.SIGKILL)
+        writer.wait()
+    assert left[0].exists()                                 # (nothing else removes it)
+    write_run(path, results)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.h5"]
+    read_run(path)
+
+
+def test_only_provably_stale_temporaries_are_removed(tmp_path, results):
+    """Kept: another host's, a recent one (a writer in another PID namespace
+    is invisible to kill(pid, 0)), another file's, one of another name form,
+    another user's; removed: this host's, of a dead pid, an hour old."""
+    import subprocess
+    import sys
+
+    import granular.io as gio
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+
+    made = []
+
+    def temp(name="run.h5", host=gio._host(), pid=dead.pid, age=3600):
+        made.append(None)
+        p = tmp_path / f"{gio._tmp_prefix(name, host, pid)}k3j4h5_{len(made)}.tmp"
+        assert not p.exists()
+        p.write_bytes(b"partial")
+        _age([p], age)
+        return p
+
+    stale = [temp(), temp(pid=dead.pid + 10**6)]
+    kept = [temp(host="elsewhere"), temp(age=5), temp(name="other.h5"), temp(name="run.h5.bak"),
+            tmp_path / ".run.h5.k3j4h5g6.tmp", temp(pid=os.getpid()), temp(pid=1)]
+    kept[4].write_bytes(b"an earlier granular's temporary: no pid, cannot be proven stale")
+    _age(kept[4:5])
+    from granular.io import stale_temporaries
+
+    assert sorted(stale_temporaries(tmp_path / "run.h5")) == sorted(stale)
+    write_run(tmp_path / "run.h5", results)
+    assert not [p.name for p in stale if p.exists()]
+    assert all(p.exists() for p in kept)
+    long = "r" * 250 + ".h5"                                 # (the name is shortened in the temporary)
+    old = temp(name=long)
+    assert len(old.name) == 255
+    write_run(tmp_path / long, results)
+    assert not old.exists() and read_run(tmp_path / long)
+
+
+def _flip_byte_in(path, name, which=0.5):
+    """Flip one bit of the stored bytes of dataset ``name`` (its first chunk,
+    or its contiguous data) in the file ``path``."""
+    with h5py.File(path, "r") as f:
+        ds = f[name]
+        if ds.chunks is not None:
+            info = ds.id.get_chunk_info(0)
+            offset, size = info.byte_offset, info.size
+        else:
+            offset, size = ds.id.get_offset(), ds.id.get_storage_size()
+    assert offset is not None and size > 0
+    with open(path, "r+b") as fh:
+        fh.seek(offset + int(size * which))
+        byte = fh.read(1)
+        fh.seek(offset + int(size * which))
+        fh.write(bytes([byte[0] ^ 0x04]))
+
+
+def _all_datasets(path):
+    out = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda name, obj: out.update({name: (obj.shape, obj.fletcher32, obj.compression,
+                                                          dict(obj.attrs))})
+                     if isinstance(obj, h5py.Dataset) else None)
+    return out
+
+
+def test_datasets_carry_checksums(tmp_path, results):
+    path = write_run(tmp_path / "run.h5", results, checkpoint={"P": np.arange(12.0).reshape(2, 6),
+                                                               "t": np.array(0.5), "e": np.zeros(0)})
+    datasets = _all_datasets(path)
+    for name, (shape, fletcher32, compression, attrs) in datasets.items():
+        if shape == ():
+            assert not fletcher32 and "crc32" in attrs, name
+        elif 0 not in shape:
+            assert fletcher32, name
+    assert datasets["snapshots/positions"][2] == "gzip"        # (compression, then the checksum)
+    assert not datasets["checkpoint/e"][1]                      # (empty: nothing to check)
+    assert read_run(path).checkpoint["e"].shape == (0,)
+
+
+@pytest.mark.parametrize("name, read", [
+    ("fields/eta_rz/mean", lambda p: read_run(p)),
+    ("ledger/energy", lambda p: read_run(p)),
+    ("series/T", lambda p: read_run(p)),
+    ("ledger/time", lambda p: read_run(p)),                      # (a scalar: CRC-32 attribute)
+    ("snapshots/positions", lambda p: read_run(p).snapshots),    # (chunked, gzip-compressed)
+    ("snapshots/positions", lambda p: read_run(p).snapshot(0)),
+    ("snapshots/radii", lambda p: read_run(p).snapshot(1)),
+    ("checkpoint/P", lambda p: read_run(p).checkpoint),
+    ("checkpoint/t", lambda p: read_run(p).checkpoint),
+])
+def test_a_flipped_bit_is_a_corrupt_file(tmp_path, results, name, read):
+    """A bit flipped in a dataset's stored bytes is a CorruptFileError naming
+    the file and the dataset, not silently other numbers (nor h5py's OSError)."""
+    path = write_run(tmp_path / "run.h5", results, checkpoint={"P": np.arange(12.0).reshape(2, 6),
+                                                               "t": np.array(0.5)})
+    read(path)
+    _flip_byte_in(path, name)
+    with pytest.raises(CorruptFileError, match="checksum") as e:
+        read(path)
+    assert str(path) in str(e.value) and f"dataset /{name}" in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def _without_checksums(src, dst):
+    """``src`` rewritten as granular wrote files before checksums: the HDF5
+    default format, contiguous datasets without filters or CRC attributes
+    (snapshots chunked and compressed, as before)."""
+    with h5py.File(src, "r") as a, h5py.File(dst, "w") as b:
+        def copy(name, obj):
+            if isinstance(obj, h5py.Group):
+                g = b.require_group(name)
+            else:
+                kw = dict(chunks=obj.chunks, compression=obj.compression) if obj.compression else {}
+                g = b.create_dataset(name, data=obj[()], **kw)
+            for k, v in obj.attrs.items():
+                if k != "crc32":
+                    g.attrs[k] = v
+        for k, v in a.attrs.items():
+            b.attrs[k] = v
+        a.visititems(copy)
+    return dst
+
+
+def test_files_without_checksums_still_read(tmp_path, results):
+    path = write_run(tmp_path / "run.h5", results, checkpoint={"P": np.arange(12.0), "t": np.array(0.5)})
+    old = _without_checksums(path, tmp_path / "old.h5")
+    assert not any(fl or "crc32" in attrs for _, fl, _, attrs in _all_datasets(old).values())
+    rf = read_run(old)
+    _same_results(results, rf.results)
+    assert np.array_equal(rf.snapshots.positions, results.snapshots.positions)
+    assert rf.checkpoint["t"] == 0.5 and np.array_equal(rf.checkpoint["P"], np.arange(12.0))
