@@ -18,7 +18,8 @@ totals over every sample.  Its standard error comes from jackknife
 pseudo-values over the stored blocks (exact block means for linear
 observables such as eta, the delta-method linearisation for ratios such as
 T = m sum v^2 / sum n), blocked further by :func:`block_average` until the
-plateau.  Bins that hold no particle give NaN.
+plateau; ``Estimate.plateau`` is False where the run was too short to reach
+it (the error is then a lower bound).  Bins that hold no particle give NaN.
 
 Stream function and roll centre
 -------------------------------
@@ -54,7 +55,7 @@ from .ledger import BASE, BASE_STABILISER, KINDS, PAIR, WALL, WALL_STABILISER, L
 
 __all__ = [
     "PAIR", "WALL", "BASE", "WALL_STABILISER", "BASE_STABILISER", "KINDS",
-    "NoDataError", "Grid", "block_average", "Estimate",
+    "NoDataError", "UnresolvedErrorWarning", "OutsideGridWarning", "Grid", "block_average", "Estimate",
     "PackingFraction", "Temperature", "FlowField", "CollisionStatistics",
     "LedgerData", "RollCentre", "roll_centre", "stream_function",
     "eq7_energy_change", "eq8_total_energy_change", "eq7_matrix",
@@ -64,6 +65,16 @@ __all__ = [
 
 class NoDataError(GranularError, RuntimeError):
     """A result was read before any sample was accumulated."""
+
+
+class UnresolvedErrorWarning(UserWarning):
+    """A run too short for its correlation time: block averaging reached no
+    plateau, so the standard errors are too small (:func:`block_average`)."""
+
+
+class OutsideGridWarning(UserWarning):
+    """More than a small fraction of a species' particles lay outside the
+    grid's [z_min, z_max), so they are missing from eta(z), T(z) and the maps."""
 
 
 # --------------------------------------------------------------------------
@@ -95,8 +106,9 @@ class Grid:
     a cross-section of area ``area``; ``r_bins`` is 1.
 
     Heights are lab-frame z of the particle centres.  Particles outside
-    [z_min, z_max) are not binned (they still count in global temperatures);
-    radii beyond ``radius`` (rounding) go to the outer ring.
+    [z_min, z_max) are not binned (they still count in global temperatures;
+    :class:`PackingFraction` counts them, ``outside_grid``); radii beyond
+    ``radius`` (rounding) go to the outer ring.
     """
 
     radius: float | None = None
@@ -255,7 +267,7 @@ class Grid:
 # block averaging
 # --------------------------------------------------------------------------
 
-def block_average(samples, axis=0, min_blocks=4):
+def block_average(samples, axis=0, min_blocks=4, full=False, plateau_blocks=8):
     """Mean and standard error of a correlated series by Flyvbjerg-Petersen blocking.
 
     ``samples`` is an array whose ``axis`` indexes successive samples; every
@@ -272,7 +284,13 @@ def block_average(samples, axis=0, min_blocks=4):
 
     Returns ``(mean, stderr, n_blocks)``: the mean over all samples, the
     standard error and the number of blocks of the chosen level (arrays of
-    the reduced shape, or scalars for a 1-D series).
+    the reduced shape, or scalars for a 1-D series).  With ``full=True`` also
+    ``plateau``: True where a level with at least ``plateau_blocks`` blocks
+    (an error known to ~27%) met the criterion, or the series is constant.
+    False means the series is too short for its correlation time (so always
+    below ``2 plateau_blocks`` samples): the error returned is too small, its
+    blocks being shorter than the correlation time (1.3-3x for 10-150 samples
+    of a series with a correlation time of ~5 samples).
     """
     x = np.moveaxis(np.asarray(samples, dtype=float), axis, 0)
     n = x.shape[0]
@@ -284,7 +302,7 @@ def block_average(samples, axis=0, min_blocks=4):
         if n < 2:
             se = np.full(out_shape, np.nan)
             nb = np.full(out_shape, n, dtype=np.int64)
-            return _scalarise(mean, se, nb)
+            return _scalarise(mean, se, nb, np.zeros(out_shape, bool) if full else None)
         levels_se, levels_n = [], []
         cur = x
         while cur.shape[0] >= 2:
@@ -315,13 +333,18 @@ def block_average(samples, axis=0, min_blocks=4):
         se = np.where(se_levels[0] == 0, 0.0, se)
         se = np.where(np.isfinite(se_levels[0]), se, np.nan)
         nb = n_levels[choice]
-    return _scalarise(mean, se, nb)
+        plateau = None
+        if full:
+            sure = crit & (n_levels >= plateau_blocks).reshape((L,) + (1,) * len(out_shape))
+            plateau = (sure.any(axis=0) | (se_levels[0] == 0)) & np.isfinite(se_levels[0])
+    return _scalarise(mean, se, nb, plateau)
 
 
-def _scalarise(mean, se, nb):
+def _scalarise(mean, se, nb, plateau=None):
     if np.ndim(mean) == 0:
-        return float(mean), float(se), int(nb)
-    return mean, se, nb
+        out = float(mean), float(se), int(nb)
+        return out if plateau is None else out + (bool(plateau),)
+    return (mean, se, nb) if plateau is None else (mean, se, nb, np.asarray(plateau, dtype=bool))
 
 
 class _Blocks:
@@ -365,10 +388,16 @@ class _Blocks:
 
 @attrs.frozen
 class Estimate:
-    """A mean with its standard error (arrays of equal shape)."""
+    """A mean with its standard error (arrays of equal shape).
+
+    ``plateau`` (bool array alike, or None when unknown: read from a file,
+    combined): False where block averaging found no plateau, so the error is
+    a lower bound (see :func:`block_average`).
+    """
 
     mean: np.ndarray
     stderr: np.ndarray
+    plateau: np.ndarray | None = None
 
 
 def _estimate(blocks, func):
@@ -383,14 +412,14 @@ def _estimate(blocks, func):
         B = blocks.full_sums
         nb = len(B)
         if nb < 2:
-            return Estimate(mean, np.full(np.shape(mean), np.nan))
+            return Estimate(mean, np.full(np.shape(mean), np.nan), np.zeros(np.shape(mean), bool))
         bs = float(blocks.block_size)
         tot = B.sum(axis=0)
         theta = func(tot[None], np.array([nb * bs]))[0]
         loo = func(tot[None] - B, np.full(nb, (nb - 1) * bs))
         pseudo = nb * theta[None] - (nb - 1) * loo
-        _, se, _ = block_average(pseudo, axis=0)
-    return Estimate(mean, np.asarray(se))
+        _, se, _, plateau = block_average(pseudo, axis=0, full=True)
+    return Estimate(mean, np.asarray(se), np.asarray(plateau, dtype=bool))
 
 
 class _Accumulator:
@@ -439,7 +468,9 @@ class PackingFraction(_Accumulator):
     Results: ``eta_rz`` (S, r_bins, z_bins) in true annulus volumes,
     ``eta_z`` (S, z_bins) over the whole cross-section (radial average),
     ``counts_rz`` / ``counts_z`` mean particle numbers per bin per sample,
-    each ``*_stderr`` alike.
+    each ``*_stderr`` alike; ``outside_grid`` (S, 2) the fraction of each
+    species' particles below ``z_min`` / at or above ``z_max`` (missing from
+    every binned field), ``z_highest`` (S,) the highest centre seen.
     """
 
     def __init__(self, grid, diameters, max_blocks=128):
@@ -449,6 +480,8 @@ class PackingFraction(_Accumulator):
         self.n_species = len(self.diameters)
         self.particle_volumes = math.pi * self.diameters ** 3 / 6.0
         self.max_blocks = max_blocks
+        self._outside = None            # (S, 3) per sample: below, above, all
+        self._z_highest = None
 
     def accumulate(self, positions, species):
         g = self.grid
@@ -457,10 +490,44 @@ class PackingFraction(_Accumulator):
         ir, iz, inside, _ = g.locate(pos)
         flat = (sp * g.r_bins + ir) * g.z_bins + iz
         counts = np.bincount(flat[inside], minlength=self.n_species * g.r_bins * g.z_bins)
+        S = self.n_species
+        low = ~inside & (pos[:, 2] < 0.5 * (g.z_min + g.z_max))     # (as Grid.locate bins them)
+        out = np.stack([np.bincount(sp[low], minlength=S), np.bincount(sp[~inside & ~low], minlength=S),
+                        np.bincount(sp, minlength=S)], axis=1).astype(float)
+        top = np.full(S, -np.inf)
+        np.maximum.at(top, sp, pos[:, 2])
         if self._blocks is None:
             self._blocks = _Blocks((self.n_species, g.r_bins, g.z_bins), self.max_blocks)
+        if getattr(self, "_outside", None) is None:     # (None too in a checkpoint of an older version)
+            self._outside = _Blocks((S, 3), self.max_blocks)
+            self._z_highest = np.full(S, -np.inf)
+        self._z_highest = np.maximum(self._z_highest, top)
+        self._outside.add(out)
         self._add(self._blocks, counts.reshape(self._blocks.shape).astype(float))
         return self
+
+    def _f_outside(self, sums, n):
+        return sums[:, :, :2] / sums[:, :, 2:3]
+
+    @property
+    def outside_grid(self):
+        """(S, 2) fraction of the particles of each species below z_min / at or above z_max."""
+        return self._outside_est().mean
+
+    @property
+    def outside_grid_stderr(self):
+        return self._outside_est().stderr
+
+    def _outside_est(self):
+        self._require("outside_grid")
+        return self._get("outside_grid", self._outside, self._f_outside)
+
+    @property
+    def z_highest(self):
+        """(S,) the highest particle centre of each species in any sample (m; -inf: none)."""
+        self._require("z_highest")
+        top = getattr(self, "_z_highest", None)
+        return np.full(self.n_species, np.nan) if top is None else top.copy()
 
     def _f_eta_rz(self, sums, n):
         return sums / n[:, None, None, None] * self.particle_volumes[None, :, None, None] \
@@ -493,12 +560,15 @@ class PackingFraction(_Accumulator):
 
     def estimates(self):
         """Dict of named :class:`Estimate` (the fields stored in a run file)."""
-        return {
+        out = {
             "eta_rz": self._get("eta_rz", self._blocks, self._f_eta_rz),
             "eta_z": self._get("eta_z", self._blocks, self._f_eta_z),
             "n_rz": self._get("counts_rz", self._blocks, self._f_counts_rz),
             "n_z": self._get("counts_z", self._blocks, self._f_counts_z),
         }
+        if getattr(self, "_outside", None) is not None:
+            out["outside_grid"] = self._outside_est()
+        return out
 
 
 # --------------------------------------------------------------------------

@@ -187,7 +187,12 @@ FIELD_DESCRIPTIONS = {
     "rate": "(5, S, S) collisions per second per particle of a with b, by kind (Table I)",
     "mean_energy": "(5, S, S) <Delta E_a>_b per collision, by kind (Figs. 7, 10) [J]",
     "power": "(5, S, S) energy change per particle of a per second, by kind [W]",
+    "outside_grid": "(S, 2) fraction of the particles below z_min / at or above z_max (not binned)",
 }
+
+#: sample_run warns (OutsideGridWarning) when more than this fraction of a
+#: species' particles lay below or above the grid
+OUTSIDE_GRID_WARN = 0.01
 
 
 @attrs.define(eq=False)
@@ -199,7 +204,9 @@ class Results:
     per-sample time series (``time``, ``T`` (n, S) global temperatures).
     ``ledger`` is a :class:`granular.observables.LedgerData` covering the
     sampling phase only.  Read fields with ``results["eta_z"].mean`` or
-    ``results.mean("eta_z")``.
+    ``results.mean("eta_z")``.  ``meta`` holds, besides versions and timing,
+    ``T_stderr_plateau`` ((S, 4) whether the error of T reached its blocking
+    plateau) and ``z_highest`` (per species, the highest centre sampled, m).
     """
 
     grid: obs.Grid
@@ -262,6 +269,13 @@ class Results:
         return scene_from_toml_text(self.scene_toml)
 
     # derived observables ------------------------------------------------
+    @property
+    def outside_grid(self):
+        """(S, 2) fraction of each species' particles below z_min / at or
+        above z_max of the grid, so missing from the binned fields; None for
+        results without it (older run files)."""
+        return self.mean("outside_grid") if "outside_grid" in self.fields else None
+
     @property
     def temperatures(self):
         """(S,) overall T_a (Eq. 6b) over every particle of each species."""
@@ -567,6 +581,15 @@ def sample_run(sim, protocol=None, grid=None, progress=None, snapshot_every=None
     The ledger is copied when sampling starts and subtracted at the end, so
     ``Results.ledger`` covers the sampling phase only; its increments over
     each sampling interval also feed the block-averaged rates.
+
+    Warns :class:`~granular.observables.UnresolvedErrorWarning` when the
+    standard error of a species' T found no blocking plateau (the run is too
+    short for its correlation time, so the error bars are too small;
+    ``Results.meta["T_stderr_plateau"]``), and
+    :class:`~granular.observables.OutsideGridWarning` when more than
+    ``OUTSIDE_GRID_WARN`` (1%) of a species' particles lay outside the grid
+    (``Results.outside_grid``; a light component rises far above the default
+    30 diameters).
     """
     sampler = Sampler(sim, protocol, grid, snapshot_every=snapshot_every, scene=scene,
                       max_blocks=max_blocks)
@@ -729,7 +752,9 @@ class Sampler:
             if own_bar is not None:
                 own_bar.close()
         self.wall_used = _time.perf_counter() - wall0
-        return self.results(sim)
+        res = self.results(sim)
+        _warn_about(res, stacklevel=4)
+        return res
 
     def __getstate__(self):
         return dict(self.__dict__)
@@ -777,8 +802,50 @@ class Sampler:
             series={"time": np.array(self.series_t), "T": np.array(self.series_T).reshape(-1, self.S)},
             snapshots=snapshots,
             meta={"granular_version": __version__, "wall_seconds": self.wall_used,
-                  "collisions_per_particle": _cpp(sim)},
+                  "collisions_per_particle": _cpp(sim), "T_stderr_plateau": _plateau_list(fields.get("T")),
+                  "z_highest": [None if not math.isfinite(z) else float(z) for z in self.pf.z_highest]},
         )
+
+
+def _plateau_list(est):
+    p = getattr(est, "plateau", None)
+    return None if p is None else np.asarray(p, dtype=bool).tolist()
+
+
+def _warn_about(res, stacklevel=3):
+    """The warnings of :func:`sample_run` about its results (see there)."""
+    import warnings
+
+    names = res.names
+    plateau = res.meta.get("T_stderr_plateau")
+    if plateau is not None:
+        bad = [repr(names[a]) for a in range(res.n_species) if res.species[a].count > 0 and not plateau[a][3]]
+        if bad:
+            warnings.warn(f"the standard error of T of {', '.join(bad)} reached no blocking plateau in "
+                          f"{res.n_samples} samples: the run is too short for the correlation time of its "
+                          f"samples, so its error bars (of T and the other fields) are too small; sample "
+                          f"for longer", obs.UnresolvedErrorWarning, stacklevel=stacklevel)
+    frac = res.outside_grid
+    if frac is None:
+        return
+    g = res.grid
+    top = res.meta.get("z_highest") or [None] * res.n_species
+    for a in range(res.n_species):
+        below, above = (float(x) for x in frac[a])
+        if not (below > OUTSIDE_GRID_WARN or above > OUTSIDE_GRID_WARN):
+            continue
+        where = []
+        if above > OUTSIDE_GRID_WARN:
+            hi = f" (the highest at z = {top[a]:.4g} m)" if top[a] is not None else ""
+            where.append(f"{100 * above:.3g}% of its particle samples lay above the grid's "
+                         f"z_max = {g.z_max:.4g} m{hi}")
+        if below > OUTSIDE_GRID_WARN:
+            lay = "" if where else " of its particle samples lay"
+            where.append(f"{100 * below:.3g}%{lay} below the grid's z_min = {g.z_min:.4g} m")
+        ends = ", ".join(k for k, x in (("z_min=...", below), ("z_max=...", above)) if x > OUTSIDE_GRID_WARN)
+        warnings.warn(f"{names[a]!r}: {' and '.join(where)}; they are missing from eta(z), n(z), T(z) and "
+                      f"the r-z fields (not from T): give a grid that covers them, e.g. "
+                      f"grid=Grid.from_scene(scene, {ends})", obs.OutsideGridWarning, stacklevel=stacklevel)
 
 
 def _save(path, sim, sampler, wall0):

@@ -468,3 +468,58 @@ def test_barometric_elastic_gas_on_real_engine():
     assert np.allclose(Tz[ok], T[2], rtol=0.08)
     # elastic: no energy lost in pair collisions
     assert abs(res.mean("mean_energy")[PAIR, 0, 0]) < 1e-12
+
+
+# ----------------------------------------------------------------- short runs, outside the grid
+
+def test_block_average_flags_series_too_short_for_their_correlation_time():
+    """plateau: False where no level with enough blocks meets Lee's criterion; the value is unchanged."""
+    rng = np.random.default_rng(11)
+    for n, want_flagged in ((50, 0.9), (4096, None)):
+        x = ar1(rng, n + 500, 0.85, reps=300)[500:]          # correlation time ~6 samples
+        mean, se, nb, plateau = block_average(x, axis=0, full=True)
+        assert plateau.dtype == bool and plateau.shape == (300,)
+        assert np.array_equal(se, block_average(x, axis=0)[1])      # the error itself unchanged
+        if want_flagged:
+            assert np.mean(~plateau) > want_flagged                 # (measured: 100% at n = 50)
+        else:
+            assert np.mean(plateau) > 0.95
+    assert block_average(rng.normal(size=(1000, 50)), full=True)[3].all()          # white noise
+    assert not block_average(rng.normal(size=(15, 50)), full=True)[3].any()        # < 2 x 8 samples
+    m, se, nb, ok = block_average(np.full(100, 2.5), full=True)
+    assert (se, ok) == (0.0, True) and isinstance(ok, bool)
+    assert block_average([1.0], full=True)[3] is False
+
+
+def test_estimates_carry_the_plateau_flag():
+    g = Grid(0.02, r_bins=1, z_max=1.0, z_bins=1)
+    T = Temperature(g, [1.0])
+    rng = np.random.default_rng(12)
+    pos = np.zeros((20, 3)) + 0.5
+    for _ in range(8):                                   # 8 samples: too few to verify any error
+        T.accumulate(pos, rng.normal(size=(20, 3)), np.zeros(20, int))
+    est = T.estimates()["T"]
+    assert est.plateau.shape == est.mean.shape and not est.plateau.any()
+    for _ in range(600):
+        T.accumulate(pos, rng.normal(size=(20, 3)), np.zeros(20, int))
+    assert T.estimates()["T"].plateau.all()              # independent samples: resolved
+    from granular.observables import Estimate
+    assert Estimate(np.zeros(2), np.zeros(2)).plateau is None      # unknown (files, combined runs)
+
+
+def test_packing_fraction_counts_particles_outside_the_grid():
+    g = Grid(0.04, r_bins=2, z_max=0.01, z_bins=2, z_min=-0.001)
+    pf = PackingFraction(g, [1e-3, 2e-3])
+    pos = np.array([[0.0, 0.0, 0.005], [0.0, 0.0, 0.02], [0.0, 0.0, -0.002], [0.0401, 0.0, 0.001],
+                    [0.0, 0.0, 0.01], [0.0, 0.0, 0.3]])
+    sp = np.array([0, 0, 0, 0, 1, 1])
+    pf.accumulate(pos, sp)
+    pos2 = pos.copy()
+    pos2[:, 2] = 0.002                                   # every particle inside
+    pf.accumulate(pos2, sp)
+    # species 0: 1 of 4 below, 1 of 4 above in the first sample, none in the second
+    assert np.allclose(pf.outside_grid, [[1 / 8, 1 / 8], [0.0, 2 / 4]])
+    assert np.allclose(pf.z_highest, [0.02, 0.3])
+    binned = pf.counts_z.sum(axis=1)
+    assert np.allclose(binned / [4, 2], 1 - pf.outside_grid.sum(axis=1))
+    assert "outside_grid" in pf.estimates() and pf.outside_grid_stderr.shape == (2, 2)

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from granular.errors import ValidationError
@@ -76,6 +77,7 @@ def test_accuracy_measure_samples_across_the_cycle(monkeypatch):
 
     import granular.sampling
     from granular.accuracy import SAMPLE_EVERY_NEAR, measure
+    from granular.errors import PhaseLockWarning
     from granular.sampling import PHASE_BINS, phase_coverage
 
     seen = []
@@ -84,7 +86,8 @@ def test_accuracy_measure_samples_across_the_cycle(monkeypatch):
                         lambda sim, protocol, **kw: seen.append(protocol) or real(sim, protocol, **kw))
     scene = paper_scene(n1=12, n2=6, radius=0.02)
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
+        # (4 samples: too few for error bars, UnresolvedErrorWarning, which is not this test's business)
+        warnings.simplefilter("error", PhaseLockWarning)
         m = measure(scene, equilibrate=0.05, sample=0.5)
     assert m.status == "ok" and len(seen) == 1
     every, unit = seen[0].phase("sample_every")
@@ -133,3 +136,62 @@ def test_protocol_amounts_are_floats_so_equal_protocols_share_a_cache_key():
     assert Job(scene, a, 4, 10).key == Job(scene, b, 4, 10).key
     with pytest.raises(ValidationError, match="Protocol.sample"):
         Protocol(sample="long")
+
+
+# ------------------------------------------- error bars of short runs, particles above the grid
+
+def test_a_run_too_short_for_its_correlation_time_warns_that_its_errors_are_unresolved():
+    """90 spheres sampled every 10 collisions per particle: the samples of T are correlated
+    over ~5 of them; 50 samples give error bars 1.4-1.5x too small (100 seeds), no plateau."""
+    import warnings
+
+    from granular.observables import UnresolvedErrorWarning
+
+    scene = paper_scene(n1=60, n2=30, radius=0.03, seed=1000)
+    with pytest.warns(UnresolvedErrorWarning, match=r"standard error of T of 'species1', 'species2' reached "
+                                                    r"no blocking plateau in 50 samples"):
+        res = sample_run(Simulation(scene), Protocol(equilibrate=300, sample_every=10, sample=500),
+                         Grid.from_scene(scene, r_bins=2, z_bins=8, z_max=0.5))
+    assert res.meta["T_stderr_plateau"] == [[False] * 4] * 2
+    assert not res["T"].plateau.any() and np.isfinite(res.stderr("T")).all()   # still given
+    # independent samples, enough of them: no warning
+    sim = ToySimulation(seed=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = sample_run(sim, Protocol(equilibrate=0, sample_every=10, sample=3000),
+                         Grid(sim.radius, r_bins=2, z_max=0.08, z_bins=8))
+    assert res["T"].plateau.all() and res.meta["T_stderr_plateau"] == [[True] * 4] * 2
+
+
+def test_samples_above_the_default_grid_are_counted_and_warned(tmp_path):
+    """m2/m1 = 0.01: about half the light spheres lie above the default 30 diameters (0.148 m)."""
+    from granular.io import read_run, write_run
+    from granular.observables import OutsideGridWarning
+
+    scene = paper_scene(n1=525, n2=525, size_ratio=1.0, mass_ratio=0.01, seed=3)
+    with pytest.warns(OutsideGridWarning, match=r"'species2': [0-9.]+% of its particle samples lay above the "
+                                                r"grid's z_max = 0.1483 m \(the highest at z = "):
+        res = sample_run(Simulation(scene), Protocol(equilibrate=100, sample_every=10, sample=200),
+                         snapshot_every=10)
+    assert res.grid.z_max == pytest.approx(0.15 - 1.74e-3)
+    frac = res.outside_grid
+    assert frac.shape == (2, 2) and np.all(frac[:, 0] == 0)
+    assert frac[1, 1] > 0.2 and frac[0, 1] < 0.05
+    z, sp = res.snapshots.positions[..., 2], res.snapshots.species
+    for a in range(2):                                   # the same count as the snapshots'
+        assert frac[a, 1] == pytest.approx(np.mean(z[:, sp == a] >= res.grid.z_max), abs=1e-3)
+        assert res.meta["z_highest"][a] == pytest.approx(z[:, sp == a].max(), rel=1e-6)
+    # what is binned plus what is outside is every particle
+    assert np.allclose(res.mean("n_z").sum(axis=1) / res.counts, 1 - frac.sum(axis=1))
+    back = read_run(write_run(tmp_path / "run.h5", res)).results
+    assert np.array_equal(back.outside_grid, frac)
+    assert back.meta["T_stderr_plateau"] == res.meta["T_stderr_plateau"]
+
+
+def test_results_without_the_outside_field_read_as_none():
+    from granular.sampling import synthetic_results
+
+    res = synthetic_results(20)
+    assert res.outside_grid.shape == (2, 2)
+    del res.fields["outside_grid"]
+    assert res.outside_grid is None
