@@ -106,8 +106,9 @@ class Protocol:
         (s, us), (e, ue) = self.phase("sample"), self.phase("sample_every")
         if us == ue and s < e:
             field = "Protocol.sample_time" if self.sample_time is not None else "Protocol.sample"
-            raise ValidationError(field, s, f"at least sample_every ({e:g} {us}): the sampling phase "
-                                            f"takes one sample per sample_every")
+            every = "sample_every_time" if self.sample_every_time is not None else "sample_every"
+            raise ValidationError(field, s, f"at least {every} ({e:g} {us}): the sampling phase "
+                                            f"takes one sample per {every}")
 
     def phase(self, name):
         """(amount, unit) of "equilibrate", "sample_every" or "sample"."""

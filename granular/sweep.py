@@ -838,7 +838,10 @@ def protocol_flag_error(error, field=None, flags_in_allowed=True):
     names); with ``flags_in_allowed``, "sample_every" in what is allowed
     reads "--sample-every" too."""
     flag = "--" + error.field.rpartition(".")[2].replace("_", "-")
-    allowed = error.allowed.replace("sample_every", "--sample-every") if flags_in_allowed else None
+    allowed = None
+    if flags_in_allowed:            # (sample_every_time -> --sample-every-time, not --sample-every_time)
+        allowed = re.sub(r"\bsample_every(_time)?\b", lambda m: "--" + m.group(0).replace("_", "-"),
+                         error.allowed)
     return error.renamed(flag if field is None else field, allowed)
 
 
@@ -852,7 +855,9 @@ def _protocol(proto_opts, from_cli, grid_file):
     except ValidationError as e:
         name = e.field.rpartition(".")[2]
         field = None if name in from_cli or grid_file is None else f"--grid {grid_file} [protocol] {name}"
-        raise protocol_flag_error(e, field, flags_in_allowed="sample_every" in from_cli) from None
+        # (sample_every named by its flag unless the grid file's [protocol] set it)
+        by_flag = "sample_every" in from_cli or "sample_every" not in proto_opts
+        raise protocol_flag_error(e, field, flags_in_allowed=by_flag) from None
 
 
 def run(args):

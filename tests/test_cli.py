@@ -309,7 +309,7 @@ def test_run_checks_the_output_path_before_simulating(tmp_path, capsys, monkeypa
     _one_line_error(capsys, "--sample = 5.0 is invalid", "at least --sample-every (10 collisions)")
     assert cli.main(["run", str(scene), "-o", str(tmp_path / "r.h5"), "--sample-time", "0.01",
                      "--sample-every-time", "0.1", "--no-progress"]) == 2
-    _one_line_error(capsys, "--sample-time = 0.01 is invalid")
+    _one_line_error(capsys, "--sample-time = 0.01 is invalid", "at least --sample-every-time (0.1 seconds)")
     assert cli.main(["run", str(scene), "-o", str(tmp_path / "r.h5"), "--equilibrate", "-1",
                      "--no-progress"]) == 2
     _one_line_error(capsys, "--equilibrate = -1.0 is invalid")

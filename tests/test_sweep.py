@@ -344,7 +344,11 @@ def test_cli_sweep_grid_and_protocol_errors(tmp_path, capsys, no_cluster):
     rc, err = _cli(base + ["--grid", str(g)], capsys)
     assert rc == 2 and "equilibrate_collisions" in err
     rc, err = _cli(base + ["--sample", "3"], capsys)
-    assert rc == 2 and "--sample = 3.0 is invalid" in err and "--sample-every" not in err
+    # (the interval by its flag, its default value given; by its grid-file key when the file set it)
+    assert rc == 2 and "--sample = 3.0 is invalid" in err and "at least --sample-every (10 collisions)" in err
+    g.write_text("[protocol]\nsample_every = 20\n[product]\n\"initial.seed\" = [0]\n")
+    rc, err = _cli(base + ["--grid", str(g), "--sample", "3"], capsys)
+    assert rc == 2 and "at least sample_every (20 collisions)" in err and "--sample-every" not in err
     rc, err = _cli(base + ["--param", "base.frequency=linspace(inf,60,2)"], capsys)
     assert rc == 2 and "'inf'" in err
 
