@@ -69,7 +69,8 @@ class NoDataError(GranularError, RuntimeError):
 
 class UnresolvedErrorWarning(UserWarning):
     """A run too short for its correlation time: block averaging reached no
-    plateau, so the standard errors are too small (:func:`block_average`)."""
+    plateau, so the standard errors cannot be trusted and are likely too small
+    (:func:`block_average`)."""
 
 
 class OutsideGridWarning(UserWarning):

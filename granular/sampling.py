@@ -585,7 +585,8 @@ def sample_run(sim, protocol=None, grid=None, progress=None, snapshot_every=None
 
     Warns :class:`~granular.observables.UnresolvedErrorWarning` when the
     standard error of a species' T found no blocking plateau (the run is too
-    short for its correlation time, so the error bars are too small;
+    short for its correlation time, or has too few samples to tell, so the
+    error bars cannot be trusted: likely too small;
     ``Results.meta["T_stderr_plateau"]``), and
     :class:`~granular.observables.OutsideGridWarning` when more than
     ``OUTSIDE_GRID_WARN`` (1%) of a species' particles lay outside the grid
@@ -824,8 +825,9 @@ def _warn_about(res, stacklevel=3):
         if bad:
             warnings.warn(f"the standard error of T of {', '.join(bad)} reached no blocking plateau in "
                           f"{res.n_samples} samples: the run is too short for the correlation time of its "
-                          f"samples, so its error bars (of T and the other fields) are too small; sample "
-                          f"for longer", obs.UnresolvedErrorWarning, stacklevel=stacklevel)
+                          f"samples, or has too few to tell, so its error bars (of T and the other fields) "
+                          f"cannot be trusted and are likely too small; sample for longer",
+                          obs.UnresolvedErrorWarning, stacklevel=stacklevel)
     frac = res.outside_grid
     if frac is None:
         return
