@@ -917,7 +917,8 @@ def _run_stats(pr):
             "wall_seconds": float(r.meta.get("job_wall_seconds", float("nan"))) if r is not None else float("nan"),
             "events": c.get("events", float("nan")), "events_per_s": c.get("events_per_s", float("nan")),
             "collisions_per_particle": float(r.meta.get("collisions_per_particle", float("nan"))) if r else float("nan"),
-            "simulated_seconds": c.get("simulated_time", float("nan")), "file": pr.path.name, "error": pr.error}
+            "simulated_seconds": c.get("simulated_time", float("nan")), "file": pr.path.name, "error": pr.error,
+            "warnings": list(r.meta.get("warnings") or ()) if r is not None else []}
 
 
 def _wall_html(points, settings, made):
@@ -975,6 +976,7 @@ def _points_html(points):
     head = ["Study", "Point", "seeds", "T1 (uJ)", "T2 (uJ)", "Eq. 9 T1 / T2 (uJ)", "roll centre (r, z) mm",
             "runs: wall s / events per s / coll per particle / simulated s / file"]
     rows = [_row(head, th=True)]
+    notes = []
     for p in points:
         r = p["results"]
         if r is None:
@@ -988,13 +990,20 @@ def _points_html(points):
             st = _run_stats(pr)
             runs.append(f"{st['wall_seconds']:.1f} / {st['events_per_s']:.3g} / {st['collisions_per_particle']:.0f} / "
                         f"{st['simulated_seconds']:.3g} / {st['file']}{' (cached)' if st['cached'] else ''}"
-                        + (f" ERROR {st['error']}" if st["error"] else ""))
+                        + (f" ERROR {st['error']}" if st["error"] else "")
+                        + (f" ({len(st['warnings'])} warning{'s' * (len(st['warnings']) > 1)}, below)"
+                           if st["warnings"] else ""))
+            notes.extend((st["label"], w) for w in st["warnings"])
         rows.append(_row([p["point"].study, _e(p["point"].label), str(len(p["per_seed"])),
                           _pm(*_T(r, 0), UJ), _pm(*_T(r, 1), UJ),
                           " / ".join(_pm(f.temperature, f.temperature_stderr, UJ) if f.ok else "n/a" for f in e9),
                           f"({rc.r * MM:.0f}, {rc.z * MM:.0f})" if rc is not None and _fin(rc.r) else "n/a",
                           "<br>".join(_e(x) for x in runs)]))
-    return "<h2>State points</h2><table>" + "".join(rows) + "</table>"
+    warn = ""
+    if notes:
+        warn = ("<h3>Warnings of the runs</h3><ul>"
+                + "".join(f"<li>{_e(label)}: {_e(w)}</li>" for label, w in notes) + "</ul>")
+    return "<h2>State points</h2><table>" + "".join(rows) + "</table>" + warn
 
 
 def _timing_html(points, timing):

@@ -227,7 +227,8 @@ def build_jobs(quick=False, seeds=None, scale=1.0, wall_study=True, scale_partic
             # wall seconds per simulated second measured: 0.2 / 0.5 / 1.3 (1e-2 / 1e-3 / 1e-4 m/s)
             per_s = {1e-2: 0.2, 1e-3: 0.5, 1e-4: 1.3}.get(pt.value, 1.0)
             cost = (wp.equilibrate_time + wp.sample_time) * per_s * scale_particles
-            jobs.append(Job(scene, wp, r_bins, z_bins, None, label=f"W: {pt.label}",
+            zb, zm = _grid_height(pt, z_bins)
+            jobs.append(Job(scene, wp, r_bins, zb, zm, label=f"W: {pt.label}",
                             tags={"study": "W", "value": pt.value, "seed": 0}, cost=cost))
             plan.append((pt, [len(jobs) - 1]))
     return jobs, plan
@@ -238,8 +239,12 @@ def _grid_height(pt, z_bins):
     for d1 = 5 mm) for study A, whose maps are Figs. 2, 3, 5; 0.45 m for studies B
     and C (3 x the bins, same width): the lightest component of B (m2/m1 = 0.01,
     scale height T2 / (m2 g) ~ 0.14 m) needs it, and C shares its d2/d1 = 1 point
-    with B (one scene, one grid, one run)."""
-    if pt.study in ("B", "C"):
+    with B (one scene, one grid, one run); 0.45 m for the wall study too, whose
+    small spheres (d2/d1 = 0.1) rise like C's: 13 % of them were above 30
+    diameters.  Above 0.45 m remain 6.5-7.8 % of B's lightest spheres (their
+    99th percentile is at about 0.9 m) and about 2-4 % of A's small ones above
+    its 0.148 m (every run's ``outside_grid`` and warnings say how many)."""
+    if pt.study in ("B", "C", "W"):
         return 3 * z_bins, 0.45 - 1.74e-3
     return z_bins, None
 

@@ -42,6 +42,7 @@ import re
 import sys
 import tempfile
 import time as _time
+import warnings
 from pathlib import Path
 
 import attrs
@@ -180,8 +181,18 @@ def _run_job(scene_toml, protocol_dict, grid, key, label, tags):
     protocol = Protocol.from_dict(protocol_dict)
     g = Grid.from_scene(scene, r_bins=grid["r_bins"], z_bins=grid["z_bins"], z_max=grid["z_max"])
     sim = Simulation(scene)
-    res = sample_run(sim, protocol, g, scene=scene)
-    res.meta.update({"sweep_key": key, "sweep_label": label, "sweep_tags": tags,
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = sample_run(sim, protocol, g, scene=scene)
+    # (each warning again under the point's name: in a sweep a bare one does not say which point)
+    notes = []
+    for w in caught:
+        if not w.category.__module__.startswith("granular"):        # (a library's own: as it was)
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+            continue
+        notes.append(f"{w.category.__name__}: {w.message}")
+        warnings.warn(f"{label or key[:12]}: {w.message}", w.category, stacklevel=1)
+    res.meta.update({"sweep_key": key, "sweep_label": label, "sweep_tags": tags, "warnings": notes,
                      "job_wall_seconds": _time.perf_counter() - t0,
                      "host": os.uname().nodename, "pid": os.getpid()})
     return res
@@ -285,8 +296,10 @@ def _store(job, key, path, res):
             err = e
     if err is None:
         ev = res.counters.get("events_per_s", float("nan"))
+        n_warn = len(res.meta.get("warnings") or ())
         return (PointResult(job, written, rf, cached=False, wall_seconds=w),
-                f"done {job.label or key[:12]}: {w:.1f} s, {ev:.3g} events/s -> {written.name}")
+                f"done {job.label or key[:12]}: {w:.1f} s, {ev:.3g} events/s -> {written.name}"
+                + (f" ({n_warn} warning{'s' * (n_warn > 1)}: see the run's meta['warnings'])" if n_warn else ""))
     if written == Path(path):
         text = f"the run was written to {written} but cannot be read back: {type(err).__name__}: {err}"
     else:

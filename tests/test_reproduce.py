@@ -74,7 +74,7 @@ def test_tiny_reproduce_writes_full_report(tmp_path):
     for key in report.FIGURES:
         assert (out / f"{key}.png").stat().st_size > 1000, key
         assert f'src="{key}.png"' in text
-    assert "missing" not in text and "Figure errors" not in text
+    assert " missing</b>" not in text and "missing points" not in text and "Figure errors" not in text
     assert (out / "table1.md").exists() and (out / "wall_Tz.png").exists()
     findings = json.loads((out / "findings.json").read_text())
     assert len(findings) >= 12

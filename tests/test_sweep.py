@@ -443,3 +443,22 @@ def test_a_job_that_kills_its_worker_fails_alone(tmp_path, monkeypatch):
     assert not res[0].ok and "WorkerKilled" in res[0].error and "alone" in res[0].error
     assert res.n_failed == 1 and res.n_run == 1
     assert any("retrying armed=True alone" in m for m in log)
+
+
+def test_a_points_warnings_name_the_point_and_stay_with_its_run(tmp_path):
+    """A warning of sample_run in a sweep (here: spheres above a grid only
+    5 mm tall) is given again under the point's label, kept in the run's
+    meta['warnings'] (so a cached run still carries it) and in the log line."""
+    from granular.observables import OutsideGridWarning
+
+    job = sweep.Job(tiny_scene(0), TINY, r_bins=4, z_bins=10, z_max=0.005, label="low grid")
+    lines = []
+    with pytest.warns(OutsideGridWarning, match=r"^low grid: .*above the grid's z_max") as rec:
+        res = sweep.run_sweep([job], tmp_path, workers=0, progress=False, log=lines.append)
+    assert all(str(w.message).startswith("low grid: ") for w in rec if w.category is OutsideGridWarning)
+    notes = res[0].results.meta["warnings"]
+    assert notes and all(n.split(":")[0].endswith("Warning") for n in notes)
+    assert any(n.startswith("OutsideGridWarning: ") for n in notes)
+    assert any("warning" in line and "low grid" in line for line in lines), lines
+    again = sweep.run_sweep([job], tmp_path, workers=0, progress=False)          # from the cache
+    assert again[0].cached and again[0].results.meta["warnings"] == notes
