@@ -163,6 +163,18 @@ def combine_results(runs):
         if all(isinstance(v, (int, float)) for v in vals):
             counters[k] = (sum(vals) / n) if k.endswith("_per_s") else sum(vals)
     meta = dict(first.meta)
+    # (per-run diagnostics over every run, not the first's: a plateau only if
+    # each run reached it, the highest sphere of any, every run's warnings)
+    metas = [r.meta for r in runs]
+    for key, join in (("T_stderr_plateau", np.logical_and.reduce), ("z_highest", np.maximum.reduce)):
+        if all(m.get(key) is not None for m in metas):
+            try:
+                meta[key] = join([np.asarray(m[key]) for m in metas]).tolist()
+            except ValueError:                       # (shapes differ: not one scene)
+                meta.pop(key, None)
+        else:
+            meta.pop(key, None)
+    meta["warnings"] = [f"seed {r.seed}: {w}" for r in runs for w in (r.meta.get("warnings") or ())]
     meta["combined_seeds"] = [r.seed for r in runs]
     meta["combined_wall_seconds"] = [float(r.meta.get("job_wall_seconds", r.meta.get("wall_seconds", 0.0)))
                                      for r in runs]

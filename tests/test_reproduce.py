@@ -63,6 +63,22 @@ def test_combine_results():
     assert reproduce.combine_results([r1]) is r1
 
 
+def test_combine_results_keeps_every_runs_diagnostics():
+    """A combined point's plateau flags, highest sphere and warnings come from
+    every seed, not the first one's alone."""
+    r1, r2 = synthetic_results(n_samples=40, seed=1), synthetic_results(n_samples=40, seed=2)
+    r1.meta.update({"T_stderr_plateau": [[True] * 4, [True] * 4], "z_highest": [0.1, 0.3],
+                    "warnings": []})
+    r2.meta.update({"T_stderr_plateau": [[True] * 4, [True, True, False, False]], "z_highest": [0.2, 0.25],
+                    "warnings": ["OutsideGridWarning: 'species2': 2% above"]})
+    c = reproduce.combine_results([r1, r2])
+    assert c.meta["T_stderr_plateau"] == [[True] * 4, [True, True, False, False]]
+    assert c.meta["z_highest"] == [0.2, 0.3]
+    assert c.meta["warnings"] == [f"seed {r2.seed}: OutsideGridWarning: 'species2': 2% above"]
+    del r2.meta["z_highest"]                         # (unknown for one run: not claimed for all)
+    assert "z_highest" not in reproduce.combine_results([r1, r2]).meta
+
+
 def test_tiny_reproduce_writes_full_report(tmp_path):
     out = tmp_path / "report"
     res = reproduce.reproduce(out, quick=True, scale=0.05, scale_particles=0.4, workers=0,
