@@ -322,7 +322,7 @@ def _check_scene_digests(path, scene, state, written_by):
 
 
 def _load(path, want_sampler=False):
-    from .io import read_dataset
+    from .io import read_dataset, text_crc_error
     from .sampling import scene_from_toml_text
     from .simulation import Simulation
 
@@ -351,6 +351,7 @@ def _load(path, want_sampler=False):
                                            f"state ({type(ds).__name__} of shape "
                                            f"{getattr(ds, 'shape', None)}, dtype {getattr(ds, 'dtype', None)})")
                 raw = read_dataset(ds, path=path).tobytes()
+            damaged = text_crc_error(f, path)       # (raised after the checks that name a damage)
     except CorruptFileError:
         raise
     except (OSError, KeyError, ValueError, TypeError, RuntimeError, EOFError) as e:
@@ -376,6 +377,8 @@ def _load(path, want_sampler=False):
         raise CorruptFileError(f"{path}: {why} ({e})") from e
     except (KeyError, ValueError, TypeError, IndexError) as e:     # (the engine's own checks)
         raise CorruptFileError(f"{path}: its state is invalid ({type(e).__name__}: {e})") from e
+    if damaged is not None:
+        raise damaged
     sampler = _load_sampler(path, raw, scene) if raw is not None else None
     return sim, sampler
 

@@ -31,7 +31,11 @@ of that destination removes it once its writer is provably gone (see
 Every dataset with elements carries a Fletcher-32 checksum (the HDF5
 filter, after compression; a scalar one, which HDF5 cannot filter, a CRC-32
 of its bytes in its attribute ``crc32``), and files use the HDF5 1.10 format
-(HDF5 >= 1.10 reads them), whose object headers are checksummed too.
+(HDF5 >= 1.10 reads them), whose object headers are checksummed too.  Text
+attributes (the scene's TOML, the meta, grid and species JSON) are
+variable-length strings kept in HDF5's global heap, which nothing checks:
+together they carry one CRC-32 in the root attribute ``text_crc32``
+(:func:`seal_text`, checked last by the readers).
 :func:`read_run` returns a :class:`RunFile`; any truncated, corrupt or
 foreign file, or a dataset failing its checksum, raises
 :class:`granular.errors.CorruptFileError` naming the path (and the dataset)
@@ -135,6 +139,54 @@ def read_dataset(ds, index=(), path=None):
             raise CorruptFileError(f"{where} fails its CRC-32 checksum (attribute {CRC_ATTR}): its stored "
                                    "bytes were altered; the file is damaged")
     return value
+
+
+#: the root attribute holding the CRC-32 of every text attribute of the file:
+#: h5py stores a text attribute as a variable-length string, whose bytes live
+#: in HDF5's global heap, which no HDF5 checksum covers
+TEXT_CRC_ATTR = "text_crc32"
+
+
+def _text_attrs_crc(f):
+    """The CRC-32 of every text attribute of the open file ``f`` (object
+    path, name and value, in a fixed order)."""
+    items = []
+
+    def take(name, obj):
+        for k, v in obj.attrs.items():
+            if isinstance(v, (str, bytes)):
+                items.append((name, k, v.encode("utf-8", "surrogatepass") if isinstance(v, str) else v))
+
+    take("/", f)
+    f.visititems(take)
+    crc = 0
+    for name, k, v in sorted(items):
+        for part in (name.encode(), b"\0", k.encode(), b"\0", v, b"\0"):
+            crc = zlib.crc32(part, crc)
+    return crc
+
+
+def seal_text(f):
+    """Store the CRC-32 of the text attributes of ``f`` (written last)."""
+    f.attrs[TEXT_CRC_ATTR] = np.uint32(_text_attrs_crc(f))
+
+
+def text_crc_error(f, path):
+    """The CorruptFileError to raise if the text attributes of ``f`` fail the
+    CRC-32 that :func:`seal_text` stored, else None (also for a file written
+    before it).  Readers check it after their own checks of the content, so
+    that a damage they can name is named."""
+    if TEXT_CRC_ATTR not in f.attrs:
+        return None
+    try:
+        ok = _text_attrs_crc(f) == int(f.attrs[TEXT_CRC_ATTR])
+    except (KeyError, OSError, TypeError, ValueError, UnicodeError):
+        ok = False
+    if ok:
+        return None
+    return CorruptFileError(f"{path}: its text attributes (scene, meta, grid, protocol, ...) fail their "
+                               f"CRC-32 checksum (attribute {TEXT_CRC_ATTR}): their stored bytes were "
+                               "altered; the file is damaged")
 
 
 def _write_tree(group, mapping):
@@ -379,6 +431,7 @@ def atomic_h5(path):
     try:
         with h5py.File(tmp, "w", libver=LIBVER) as f:
             yield f
+            seal_text(f)
             f.flush()
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
@@ -610,6 +663,10 @@ def read_run(path):
     except CorruptFileError:
         raise
     except (KeyError, OSError, ValueError, TypeError, json.JSONDecodeError, RuntimeError) as e:
+        if "checksum" in str(e):    # (HDF5's own: an object header, its attributes or an index altered)
+            raise CorruptFileError(f"{path}: fails an HDF5 metadata checksum (an object header, its "
+                                   f"attributes or an index was altered; {one_line(e)}): the file is "
+                                   "damaged") from e
         raise CorruptFileError(f"{path}: corrupt run file ({type(e).__name__}: {e})") from e
 
 
@@ -686,4 +743,7 @@ def _read_contents(path, f):
         for key in ("time", "positions", "velocities", "species", "radii", "base_height"):
             if key not in g:
                 raise CorruptFileError(f"{path}: /snapshots lacks {key}")
+    damaged = text_crc_error(f, path)
+    if damaged is not None:
+        raise damaged
     return RunFile(path, results, attrs_, has_snap, "checkpoint" in f)

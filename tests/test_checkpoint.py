@@ -193,11 +193,18 @@ def _sampling_checkpoint(path, scene=None, events=2000):
     return save_checkpoint(path, sim, sampler=sampler)
 
 
-def _edit(path, fn):
+def _edit(path, fn, reseal=True):
+    """Apply ``fn`` to the open file; with ``reseal`` store the text
+    attributes' CRC-32 anew, as a writer of the edited content would have
+    (else the text checksum, checked last, would be what the test meets)."""
     import h5py
+
+    from granular.io import TEXT_CRC_ATTR, seal_text
 
     with h5py.File(path, "r+") as f:
         fn(f)
+        if reseal and TEXT_CRC_ATTR in f.attrs:
+            seal_text(f)
     return path
 
 
@@ -469,6 +476,21 @@ def test_edited_scene_in_checkpoint_is_refused(tmp_path):
     _edit(path, lambda f: f.attrs.__setitem__("granular_version", "0.0.1"))
     with pytest.warns(CheckpointWarning, match=r"c\.h5: the scene stored in the checkpoint does not match"):
         load_checkpoint(path)
+
+
+def test_an_altered_text_attribute_is_a_damaged_checkpoint(tmp_path):
+    """An edit the other checks cannot see (the granular version's text, here)
+    fails the text attributes' CRC-32, checked last; without the CRC (a file
+    written before it) the same file loads."""
+    from granular.io import TEXT_CRC_ATTR
+
+    path = save_checkpoint(tmp_path / "c.h5", _ran())
+    _edit(path, lambda f: f.attrs.__setitem__("granular_version", str(f.attrs["granular_version"]) + " "),
+          reseal=False)
+    with pytest.raises(CorruptFileError, match=r"c\.h5: its text attributes .*fail their CRC-32 checksum"):
+        load_checkpoint(path)
+    _edit(path, lambda f: f.attrs.__delitem__(TEXT_CRC_ATTR), reseal=False)
+    load_checkpoint(path)
 
 
 def test_failed_periodic_checkpoint_warns_and_the_run_goes_on(tmp_path):

@@ -567,6 +567,30 @@ def test_a_flipped_bit_is_a_corrupt_file(tmp_path, results, name, read):
     assert "\n" not in str(e.value)
 
 
+@pytest.mark.parametrize("group, attr", [("scene", "toml"), ("/", "meta")])
+def test_a_flipped_bit_in_a_text_attribute_is_a_corrupt_file(tmp_path, results, group, attr):
+    """Text attributes (the scene's TOML, the meta JSON) are variable-length
+    strings in HDF5's global heap, which no HDF5 checksum covers: the
+    file-wide CRC-32 of its text attributes makes a flipped bit there a
+    CorruptFileError, not a silently different scene."""
+    path = write_run(tmp_path / "run.h5", results)
+    with h5py.File(path, "r") as f:
+        text = f[group].attrs[attr]
+    text = text.decode() if isinstance(text, bytes) else str(text)
+    assert len(text) > 60
+    needle = text[len(text) // 2:len(text) // 2 + 24].encode()
+    data = bytearray(path.read_bytes())
+    at = data.find(needle)
+    assert at > 0 and data.find(needle, at + 1) < 0
+    data[at + 3] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptFileError) as e:
+        read_run(path)
+    assert str(path) in str(e.value) and "\n" not in str(e.value)
+    if attr == "toml":          # (the scene still parses: only the text checksum can tell)
+        assert "CRC-32 checksum (attribute text_crc32)" in str(e.value)
+
+
 def _without_checksums(src, dst):
     """``src`` rewritten as granular wrote files before checksums: the HDF5
     default format, contiguous datasets without filters or CRC attributes
