@@ -32,7 +32,7 @@ from .scene import (
     StaticBase, paper_scene,
 )
 
-__all__ = ["KINDS", "random_scene", "check_run", "assert_same_run", "SoakResult", "soak_one"]
+__all__ = ["KINDS", "random_scene", "check_run", "assert_same_run", "SoakResult", "soak_one", "flip_stored_bit"]
 
 #: The kinds of scene :func:`random_scene` draws from.
 KINDS = ("bed", "box", "vibrated_box", "touching")
@@ -308,3 +308,28 @@ def soak_one(rng: np.random.Generator, *, events: tuple[int, int] = (50_000, 400
             raise AssertionError(f"{kind} scene broke an invariant after {done} events: {e}\n"
                                  f"scene: {scene!r}") from None
     return SoakResult(kind, scene.n_particles, done, "ok")
+
+
+def flip_stored_bit(path, name, which=0.5, mask=0x04):
+    """Flip one bit (``mask``) of the bytes stored for dataset ``name`` of the
+    HDF5 file ``path`` (its first chunk, or its contiguous data), at the
+    fraction ``which`` of them: a damaged file for testing readers'
+    checksums.  Returns ``path``."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        ds = f[name]
+        if ds.chunks is not None:
+            info = ds.id.get_chunk_info(0)
+            offset, size = info.byte_offset, info.size
+        else:
+            offset, size = ds.id.get_offset(), ds.id.get_storage_size()
+    if offset is None or not size:
+        raise ValueError(f"dataset {name!r} of {path} has no stored bytes to flip")
+    with open(path, "r+b") as fh:
+        fh.seek(offset + int(size * which))
+        byte = fh.read(1)
+        fh.seek(offset + int(size * which))
+        fh.write(bytes([byte[0] ^ mask]))
+    return path
+

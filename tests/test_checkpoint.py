@@ -13,6 +13,7 @@ from granular import Simulation
 from granular.checkpoint import Checkpointer, Interrupted, load_checkpoint, save_checkpoint
 from granular.errors import CorruptFileError
 from granular.scene import paper_scene
+from granular.testing import flip_stored_bit
 
 
 def _same(a, b):
@@ -537,23 +538,7 @@ def test_granular_run_survives_a_failed_periodic_checkpoint(tmp_path, monkeypatc
 # checksums; load-time warnings once per file
 # ---------------------------------------------------------------------------
 
-def _flip_bit(path, name, which=0.5):
-    """Flip one bit in the stored bytes of dataset ``name`` of ``path``."""
-    import h5py
-
-    with h5py.File(path, "r") as f:
-        ds = f[name]
-        if ds.chunks is not None:
-            info = ds.id.get_chunk_info(0)
-            offset, size = info.byte_offset, info.size
-        else:
-            offset, size = ds.id.get_offset(), ds.id.get_storage_size()
-    with open(path, "r+b") as fh:
-        fh.seek(offset + int(size * which))
-        byte = fh.read(1)
-        fh.seek(offset + int(size * which))
-        fh.write(bytes([byte[0] ^ 0x04]))
-    return path
+_flip_bit = flip_stored_bit        # (granular.testing)
 
 
 @pytest.mark.parametrize("name", ["state/P", "state/E", "state/head", "state/shell", "sampler"])

@@ -10,6 +10,7 @@ from granular.errors import CorruptFileError, GranularError
 from granular.io import FORMAT, read_run, write_run
 from granular.observables import LedgerData
 from granular.sampling import Results, synthetic_results
+from granular.testing import flip_stored_bit
 
 
 @pytest.fixture(scope="module")
@@ -502,22 +503,7 @@ def test_only_provably_stale_temporaries_are_removed(tmp_path, results):
     assert not old.exists() and read_run(tmp_path / long)
 
 
-def _flip_byte_in(path, name, which=0.5):
-    """Flip one bit of the stored bytes of dataset ``name`` (its first chunk,
-    or its contiguous data) in the file ``path``."""
-    with h5py.File(path, "r") as f:
-        ds = f[name]
-        if ds.chunks is not None:
-            info = ds.id.get_chunk_info(0)
-            offset, size = info.byte_offset, info.size
-        else:
-            offset, size = ds.id.get_offset(), ds.id.get_storage_size()
-    assert offset is not None and size > 0
-    with open(path, "r+b") as fh:
-        fh.seek(offset + int(size * which))
-        byte = fh.read(1)
-        fh.seek(offset + int(size * which))
-        fh.write(bytes([byte[0] ^ 0x04]))
+_flip_byte_in = flip_stored_bit        # (granular.testing)
 
 
 def _all_datasets(path):
