@@ -386,10 +386,13 @@ def test_render_options_are_checked(run_file, tmp_path, capsys):
 def test_info_survives_an_unreadable_stored_scene(tmp_path, capsys):
     import h5py
 
+    from granular.io import seal_text
+
     path = write_run(tmp_path / "r.h5", synthetic_results(20, seed=3))
     for toml in ("spe cies = 3", 'species = [{name = "a", mass = "heavy", diameter = 1.0}]'):
-        with h5py.File(path, "a") as f:
+        with h5py.File(path, "a") as f:        # (as a writer of such a scene would: its text checksum whole)
             f["scene"].attrs["toml"] = toml
+            seal_text(f)
         assert cli.main(["info", str(path)]) == 0
         out = capsys.readouterr().out
         assert "the stored scene TOML is unreadable" in out and "ledger" in out.lower()
