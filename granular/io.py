@@ -64,7 +64,7 @@ from .errors import CorruptFileError, ValidationError, one_line
 from .sampling import Protocol, Results, Snapshots, SpeciesInfo, scene_from_toml_text
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "write_run", "write_run_or_rescue", "check_output_path",
-           "read_run", "RunFile", "stale_temporaries"]
+           "read_run", "RunFile", "stale_temporaries", "remove_stale_temporaries", "temporary_path"]
 
 FORMAT = "granular-run"
 FORMAT_VERSION = 1
@@ -330,7 +330,8 @@ _NAME_MAX = 255             # bytes in a file name (POSIX NAME_MAX of the usual 
 _RANDOM = 8                 # characters tempfile.mkstemp puts between prefix and suffix
 #: a temporary of :func:`atomic_h5`: ``.<name>.<host>.<pid>.<random>.tmp``
 _TMP_NAME = re.compile(r"\.(?P<base>.+)\.(?P<host>[A-Za-z0-9-]{1,32})\.(?P<pid>[1-9][0-9]{0,9})"
-                       r"\.[A-Za-z0-9_]+\.tmp")
+                       r"\.[A-Za-z0-9_]+\.tmp(?:\.[A-Za-z0-9]{1,10})?")
+#: (the optional suffix: a movie's temporary keeps its format's extension)
 #: seconds a dead writer's temporary must lie untouched before it is removed
 #: (a guard against a writer whose pid this process cannot see: another PID
 #: namespace on a host of the same name)
@@ -342,12 +343,29 @@ def _host():
     return re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:32] or "localhost"
 
 
-def _tmp_prefix(name, host, pid):
+def _tmp_prefix(name, host, pid, suffix=""):
     """The start of the name of a temporary written for the file ``name`` by
-    process ``pid`` on ``host`` (``name`` shortened to keep the whole within
-    NAME_MAX)."""
+    process ``pid`` on ``host`` (``name`` shortened to keep the whole, with
+    ``.tmp`` and ``suffix``, within NAME_MAX)."""
     tail = f".{host}.{pid}."
-    return f".{name[:_NAME_MAX - 1 - len(tail) - _RANDOM - len('.tmp')]}{tail}"
+    return f".{name[:_NAME_MAX - 1 - len(tail) - _RANDOM - len('.tmp') - len(suffix)]}{tail}"
+
+
+def temporary_path(path, suffix=""):
+    """A new temporary's path beside ``path`` for a writer that renames it
+    over ``path`` when done (``.<name>.<host>.<pid>.<random>.tmp<suffix>``,
+    the form :func:`stale_temporaries` recognises); stale ones of ``path``
+    are removed first.  ``suffix`` (e.g. ``.mp4``) lets a writer that picks
+    its format by the extension see it."""
+    import secrets
+
+    path = Path(path)
+    if suffix and not re.fullmatch(r"\.[A-Za-z0-9]{1,10}", suffix):
+        raise ValidationError("suffix", suffix, "a file extension such as '.mp4' (a dot, 1-10 letters or digits)")
+    remove_stale_temporaries(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    return directory / (f"{_tmp_prefix(path.name, _host(), os.getpid(), suffix)}{secrets.token_hex(_RANDOM // 2)}"
+                        f".tmp{suffix}")
 
 
 def _alive(pid):
@@ -397,7 +415,8 @@ def stale_temporaries(path):
     return out
 
 
-def _remove_stale_temporaries(path):
+def remove_stale_temporaries(path):
+    """Remove what :func:`stale_temporaries` lists for ``path`` (errors ignored)."""
     for tmp in stale_temporaries(path):
         try:
             os.unlink(tmp)
@@ -418,7 +437,7 @@ def atomic_h5(path):
     path = Path(path)
     directory = path.parent if str(path.parent) else Path(".")
     directory.mkdir(parents=True, exist_ok=True)
-    _remove_stale_temporaries(path)
+    remove_stale_temporaries(path)
     fd, tmp = tempfile.mkstemp(prefix=_tmp_prefix(path.name, _host(), os.getpid()), suffix=".tmp",
                                dir=directory)
     os.close(fd)

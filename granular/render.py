@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 import os
-import secrets
 from pathlib import Path
 
 import numpy as np
@@ -752,8 +751,11 @@ class MovieWriter:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise MovieWriteError(f"cannot write movie {self.path}: {_first_line(exc)}") from exc
-        self._tmp = self.path.parent / (f".{self.path.name}.{os.getpid()}-{secrets.token_hex(4)}"
-                                        f".tmp{self.path.suffix}")
+        # (named as granular.io's temporaries: a killed write's leftover, a whole movie's
+        # size, is removed by the next write of this movie once its writer is gone)
+        from .io import temporary_path
+
+        self._tmp = temporary_path(self.path, self.path.suffix)
         if self.format == "gif":
             self._gif_frames = []
             self._loop = loop

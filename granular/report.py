@@ -1052,7 +1052,9 @@ def write_report(out_dir, points, timing, settings, processes=1):
         parts.append("<h2>Figure errors</h2><pre>" + _e("\n".join(errors)) + "</pre>")
     parts.append("</body></html>")
     index = out / "index.html"
-    tmp = out / ".index.html.tmp"
+    from .io import temporary_path
+
+    tmp = temporary_path(index)
     tmp.write_text("\n".join(parts), encoding="utf-8")
     tmp.replace(index)
     (out / "findings.json").write_text(json.dumps(findings, indent=1), encoding="utf-8")

@@ -605,3 +605,30 @@ def test_files_without_checksums_still_read(tmp_path, results):
     _same_results(results, rf.results)
     assert np.array_equal(rf.snapshots.positions, results.snapshots.positions)
     assert rf.checkpoint["t"] == 0.5 and np.array_equal(rf.checkpoint["P"], np.arange(12.0))
+
+
+def test_a_movies_and_a_reports_temporaries_are_cleaned_like_run_files(tmp_path):
+    """temporary_path (used by render's movies and the report's index) keeps
+    the target's extension at the end and is named so that a killed write's
+    leftover -- a movie's, of any size -- is removed by the next write."""
+    import subprocess
+    import sys
+
+    import granular.io as gio
+
+    movie = tmp_path / "m.mp4"
+    t = gio.temporary_path(movie, ".mp4")
+    assert t.parent == tmp_path and t.name.startswith(".m.mp4.") and t.name.endswith(".tmp.mp4")
+    assert gio._TMP_NAME.fullmatch(t.name)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    left = tmp_path / t.name.replace(f".{os.getpid()}.", f".{dead.pid}.")
+    left.write_bytes(b"half a movie")
+    _age([left])
+    assert gio.stale_temporaries(movie) == [left]
+    again = gio.temporary_path(movie, ".mp4")                   # (the next write)
+    assert not left.exists() and again != left
+    with pytest.raises(GranularError, match="suffix"):
+        gio.temporary_path(movie, "mp4; rm")
+    long = tmp_path / ("r" * 250 + ".gif")
+    assert len(gio.temporary_path(long, ".gif").name) <= 255
