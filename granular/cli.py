@@ -25,6 +25,7 @@ import argparse
 import contextlib
 import importlib
 import math
+import re
 import sys
 
 from .errors import GranularError, one_line
@@ -140,6 +141,28 @@ def _check_checkpoint_every(seconds):
         raise ValidationError("--checkpoint-every", seconds, "a positive finite number of wall seconds")
 
 
+@contextlib.contextmanager
+def _warnings_for_the_command_line():
+    """granular's warnings inside the block given again with the command's
+    flags where they suggest library arguments (an OutsideGridWarning's
+    ``grid=Grid.from_scene(scene, z_max=...)`` reads ``--z-max``)."""
+    import warnings
+
+    caught = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            yield
+    finally:                        # (also when the block raised: nothing said is lost)
+        for w in caught:
+            text = str(w.message)
+            if w.category.__module__.startswith("granular"):
+                text = re.sub(r"grid=Grid\.from_scene\(scene, ([^)]*)\)",
+                              lambda m: " ".join("--" + a.strip().replace("_", "-").replace("=", " ")
+                                                 for a in m.group(1).split(",")), text)
+            warnings.warn_explicit(text, w.category, w.filename, w.lineno)
+
+
 def cmd_resume(args):
     from .checkpoint import Interrupted
     from .io import check_output_path
@@ -149,8 +172,9 @@ def cmd_resume(args):
     _check_checkpoint_every(args.checkpoint_every)
     progress = None if args.no_progress else TqdmProgress(file=sys.stderr)
     try:
-        results, sim = resume_sampling(args.checkpoint, progress=progress,
-                                       checkpoint_every=args.checkpoint_every)
+        with _warnings_for_the_command_line():
+            results, sim = resume_sampling(args.checkpoint, progress=progress,
+                                           checkpoint_every=args.checkpoint_every)
     except Interrupted as e:
         print(f"granular: {e}", file=sys.stderr)
         return 130
@@ -200,9 +224,10 @@ def cmd_run(args):
     progress = None if args.no_progress else TqdmProgress(file=sys.stderr)
     from .checkpoint import Interrupted
     try:
-        results = sample_run(sim, protocol, grid, progress=progress, snapshot_every=args.snapshots_every,
-                             scene=scene, checkpoint=args.checkpoint_file,
-                             checkpoint_every=args.checkpoint_every)
+        with _warnings_for_the_command_line():
+            results = sample_run(sim, protocol, grid, progress=progress, snapshot_every=args.snapshots_every,
+                                 scene=scene, checkpoint=args.checkpoint_file,
+                                 checkpoint_every=args.checkpoint_every)
     except Interrupted as e:
         print(f"granular: {e}; continue with `granular resume {args.checkpoint_file} -o {args.output}`",
               file=sys.stderr)

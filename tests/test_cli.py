@@ -447,3 +447,16 @@ def test_a_ctrl_c_during_the_final_write_waits_until_the_file_is_whole(tmp_path,
         cli._write_results(tmp_path / "r.h5", synthetic_results(20, seed=2))
     assert read_run(tmp_path / "r.h5").results.n_samples == 20
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_run_warnings_name_the_command_lines_flags(tmp_path, capsys):
+    """A run's OutsideGridWarning suggests --z-max on the command line, not
+    the library's grid=Grid.from_scene(scene, z_max=...)."""
+    from granular.observables import OutsideGridWarning
+
+    scene = _small_scene(tmp_path)
+    with pytest.warns(OutsideGridWarning) as rec:
+        assert cli.main(["run", str(scene), "-o", str(tmp_path / "r.h5"), "--equilibrate", "5", "--sample", "20",
+                         "--z-max", "0.01", "--no-progress"]) == 0
+    text = " ".join(str(w.message) for w in rec if w.category is OutsideGridWarning)
+    assert "--z-max" in text and "Grid.from_scene" not in text
