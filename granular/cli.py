@@ -141,26 +141,17 @@ def _check_checkpoint_every(seconds):
         raise ValidationError("--checkpoint-every", seconds, "a positive finite number of wall seconds")
 
 
-@contextlib.contextmanager
 def _warnings_for_the_command_line():
     """granular's warnings inside the block given again with the command's
     flags where they suggest library arguments (an OutsideGridWarning's
     ``grid=Grid.from_scene(scene, z_max=...)`` reads ``--z-max``)."""
-    import warnings
+    from .errors import restated_warnings
 
-    caught = []
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            yield
-    finally:                        # (also when the block raised: nothing said is lost)
-        for w in caught:
-            text = str(w.message)
-            if w.category.__module__.startswith("granular"):
-                text = re.sub(r"grid=Grid\.from_scene\(scene, ([^)]*)\)",
-                              lambda m: " ".join("--" + a.strip().replace("_", "-").replace("=", " ")
-                                                 for a in m.group(1).split(",")), text)
-            warnings.warn_explicit(text, w.category, w.filename, w.lineno)
+    def flags(text):
+        return re.sub(r"grid=Grid\.from_scene\(scene, ([^)]*)\)",
+                      lambda m: " ".join("--" + a.strip().replace("_", "-").replace("=", " ")
+                                         for a in m.group(1).split(",")), text)
+    return restated_warnings(flags)
 
 
 def cmd_resume(args):

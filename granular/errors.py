@@ -4,8 +4,11 @@ Every error the package raises on purpose derives from :class:`GranularError`,
 so a caller can catch them all with one ``except`` clause.
 """
 
+import contextlib
+import warnings
+
 __all__ = ["GranularError", "ValidationError", "CollapseError", "CorruptFileError", "PythonPathWarning",
-           "PhaseLockWarning", "CheckpointWarning", "EngineVersionWarning", "one_line"]
+           "PhaseLockWarning", "CheckpointWarning", "EngineVersionWarning", "one_line", "restated_warnings"]
 
 
 class GranularError(Exception):
@@ -39,6 +42,27 @@ class ValidationError(GranularError, ValueError):
 def one_line(text):
     """``text`` (an h5py, HDF5 or ffmpeg message, say) on a single line."""
     return " ".join(str(text).split())
+
+
+@contextlib.contextmanager
+def restated_warnings(restate):
+    """granular's warnings raised in the block, given again when it ends (also
+    when it raised) as ``restate(text)`` -- under a sweep point's name, with a
+    command's flags -- and the others as they were.  Yields a list that then
+    holds the (category, original text) of each of granular's."""
+    ours = []
+    caught = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            yield ours
+    finally:
+        for w in caught:
+            text = str(w.message)
+            if w.category.__module__.startswith("granular"):
+                ours.append((w.category, text))
+                text = restate(text)
+            warnings.warn_explicit(text, w.category, w.filename, w.lineno)
 
 
 class CollapseError(GranularError, RuntimeError):

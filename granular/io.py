@@ -185,8 +185,8 @@ def text_crc_error(f, path):
     if ok:
         return None
     return CorruptFileError(f"{path}: its text attributes (scene, meta, grid, protocol, ...) fail their "
-                               f"CRC-32 checksum (attribute {TEXT_CRC_ATTR}): their stored bytes were "
-                               "altered; the file is damaged")
+                            f"CRC-32 checksum (attribute {TEXT_CRC_ATTR}): their stored bytes were "
+                            "altered; the file is damaged")
 
 
 def _write_tree(group, mapping):
@@ -328,10 +328,11 @@ def _umask():
 
 _NAME_MAX = 255             # bytes in a file name (POSIX NAME_MAX of the usual file systems)
 _RANDOM = 8                 # characters tempfile.mkstemp puts between prefix and suffix
-#: a temporary of :func:`atomic_h5`: ``.<name>.<host>.<pid>.<random>.tmp``
+#: a temporary of :func:`atomic_h5` or :func:`temporary_path`:
+#: ``.<name>.<host>.<pid>.<random>.tmp``, optionally followed by the target's
+#: extension (a movie's temporary keeps its format's)
 _TMP_NAME = re.compile(r"\.(?P<base>.+)\.(?P<host>[A-Za-z0-9-]{1,32})\.(?P<pid>[1-9][0-9]{0,9})"
                        r"\.[A-Za-z0-9_]+\.tmp(?:\.[A-Za-z0-9]{1,10})?")
-#: (the optional suffix: a movie's temporary keeps its format's extension)
 #: seconds a dead writer's temporary must lie untouched before it is removed
 #: (a guard against a writer whose pid this process cannot see: another PID
 #: namespace on a host of the same name)
@@ -383,10 +384,11 @@ def _alive(pid):
 
 def stale_temporaries(path):
     """The temporaries that killed writes of ``path`` left (SIGKILL, power
-    loss): files named by :func:`atomic_h5` for ``path``, by a process of
-    this host that no longer exists, regular files of this user, untouched
-    for :data:`STALE_AFTER` seconds.  Anything else -- a live writer's, another
-    host's, another user's, a name of another form -- is not listed."""
+    loss): files named by :func:`atomic_h5` or :func:`temporary_path` for
+    ``path``, by a process of this host that no longer exists, regular files
+    of this user, untouched for :data:`STALE_AFTER` seconds.  Anything else --
+    a live writer's, another host's, another user's, a name of another form
+    -- is not listed."""
     if os.name != "posix":
         return []
     path = Path(path)

@@ -42,12 +42,11 @@ import re
 import sys
 import tempfile
 import time as _time
-import warnings
 from pathlib import Path
 
 import attrs
 
-from .errors import GranularError, ValidationError
+from .errors import GranularError, ValidationError, restated_warnings
 
 __all__ = ["Job", "PointResult", "SweepResult", "run_sweep", "default_cache_dir", "parse_scheduler",
            "parse_param", "parse_value", "set_path", "apply_params", "expand_grid", "load_grid_file",
@@ -181,17 +180,10 @@ def _run_job(scene_toml, protocol_dict, grid, key, label, tags):
     protocol = Protocol.from_dict(protocol_dict)
     g = Grid.from_scene(scene, r_bins=grid["r_bins"], z_bins=grid["z_bins"], z_max=grid["z_max"])
     sim = Simulation(scene)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        res = sample_run(sim, protocol, g, scene=scene)
     # (each warning again under the point's name: in a sweep a bare one does not say which point)
-    notes = []
-    for w in caught:
-        if not w.category.__module__.startswith("granular"):        # (a library's own: as it was)
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-            continue
-        notes.append(f"{w.category.__name__}: {w.message}")
-        warnings.warn(f"{label or key[:12]}: {w.message}", w.category, stacklevel=1)
+    with restated_warnings(lambda text: f"{label or key[:12]}: {text}") as caught:
+        res = sample_run(sim, protocol, g, scene=scene)
+    notes = [f"{category.__name__}: {text}" for category, text in caught]
     res.meta.update({"sweep_key": key, "sweep_label": label, "sweep_tags": tags, "warnings": notes,
                      "job_wall_seconds": _time.perf_counter() - t0,
                      "host": os.uname().nodename, "pid": os.getpid()})

@@ -32,7 +32,8 @@ from .scene import (
     StaticBase, paper_scene,
 )
 
-__all__ = ["KINDS", "random_scene", "check_run", "assert_same_run", "SoakResult", "soak_one", "flip_stored_bit"]
+__all__ = ["KINDS", "random_scene", "check_run", "assert_same_run", "SoakResult", "soak_one", "flip_stored_bit",
+           "without_checksums"]
 
 #: The kinds of scene :func:`random_scene` draws from.
 KINDS = ("bed", "box", "vibrated_box", "touching")
@@ -332,4 +333,30 @@ def flip_stored_bit(path, name, which=0.5, mask=0x04):
         fh.seek(offset + int(size * which))
         fh.write(bytes([byte[0] ^ mask]))
     return path
+
+
+def without_checksums(src, dst):
+    """Copy the HDF5 file ``src`` to ``dst`` as granular wrote files before
+    checksums: the HDF5 default format, datasets without the Fletcher-32
+    filter (compressed ones chunked and compressed as before), no CRC-32
+    attributes.  Returns ``dst``."""
+    import h5py
+
+    from .io import CRC_ATTR, TEXT_CRC_ATTR
+
+    with h5py.File(src, "r") as a, h5py.File(dst, "w") as b:
+        def copy(name, obj):
+            if isinstance(obj, h5py.Group):
+                g = b.require_group(name)
+            else:
+                kw = dict(chunks=obj.chunks, compression=obj.compression) if obj.compression else {}
+                g = b.create_dataset(name, data=obj[()], **kw)
+            for k, v in obj.attrs.items():
+                if k != CRC_ATTR:
+                    g.attrs[k] = v
+        for k, v in a.attrs.items():
+            if k != TEXT_CRC_ATTR:
+                b.attrs[k] = v
+        a.visititems(copy)
+    return dst
 

@@ -13,7 +13,7 @@ from granular import Simulation
 from granular.checkpoint import Checkpointer, Interrupted, load_checkpoint, save_checkpoint
 from granular.errors import CorruptFileError
 from granular.scene import paper_scene
-from granular.testing import flip_stored_bit
+from granular.testing import flip_stored_bit, without_checksums
 
 
 def _same(a, b):
@@ -565,15 +565,8 @@ def test_a_checkpoint_without_checksums_still_loads(tmp_path):
 
     new = _sampling_checkpoint(tmp_path / "new.h5")
     old = tmp_path / "old.h5"
-    with h5py.File(new, "r") as a, h5py.File(old, "w") as b:
-        def copy(name, obj):
-            g = b.require_group(name) if isinstance(obj, h5py.Group) else b.create_dataset(name, data=obj[()])
-            for k, v in obj.attrs.items():
-                if k != "crc32":
-                    g.attrs[k] = v
-        for k, v in a.attrs.items():
-            b.attrs[k] = v
-        a.visititems(copy)
+    without_checksums(new, old)
+    with h5py.File(old, "r") as b:
         assert not b["state/P"].fletcher32 and "crc32" not in b["sampler"].attrs
     (s1, p1), (s2, p2) = load_sampling_checkpoint(new), load_sampling_checkpoint(old)
     assert p2.n == p1.n and p2.phase == p1.phase

@@ -10,7 +10,7 @@ from granular.errors import CorruptFileError, GranularError
 from granular.io import FORMAT, read_run, write_run
 from granular.observables import LedgerData
 from granular.sampling import Results, synthetic_results
-from granular.testing import flip_stored_bit
+from granular.testing import flip_stored_bit, without_checksums
 
 
 @pytest.fixture(scope="module")
@@ -577,24 +577,7 @@ def test_a_flipped_bit_in_a_text_attribute_is_a_corrupt_file(tmp_path, results, 
         assert "CRC-32 checksum (attribute text_crc32)" in str(e.value)
 
 
-def _without_checksums(src, dst):
-    """``src`` rewritten as granular wrote files before checksums: the HDF5
-    default format, contiguous datasets without filters or CRC attributes
-    (snapshots chunked and compressed, as before)."""
-    with h5py.File(src, "r") as a, h5py.File(dst, "w") as b:
-        def copy(name, obj):
-            if isinstance(obj, h5py.Group):
-                g = b.require_group(name)
-            else:
-                kw = dict(chunks=obj.chunks, compression=obj.compression) if obj.compression else {}
-                g = b.create_dataset(name, data=obj[()], **kw)
-            for k, v in obj.attrs.items():
-                if k != "crc32":
-                    g.attrs[k] = v
-        for k, v in a.attrs.items():
-            b.attrs[k] = v
-        a.visititems(copy)
-    return dst
+_without_checksums = without_checksums        # (granular.testing)
 
 
 def test_files_without_checksums_still_read(tmp_path, results):
