@@ -102,6 +102,8 @@ def _functions(path: str) -> dict:
         if len(parts) != 2 or not parts[0].replace(",", "").isdigit():
             continue
         name = parts[1].split("[", 1)[0].strip()
+        if "PROGRAM TOTALS" in name:
+            continue
         name = name.split(":", 1)[1] if ":" in name else name
         out[name] = out.get(name, 0) + int(parts[0].replace(",", ""))
     return out
@@ -185,8 +187,9 @@ def main(argv=None) -> int:
     p.add_argument("mode", choices=("time", "window", "callgrind"))
     p.add_argument("--laws", nargs="+", choices=LAWS, default=list(LAWS))
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--warm", type=float, default=200.0, help="collisions per sphere before measuring")
-    p.add_argument("--events", type=int, default=300_000, help="events in a callgrind window")
+    p.add_argument("--warm", type=float, default=500.0,
+                   help="collisions per sphere before measuring (granular bench's paper warm-up)")
+    p.add_argument("--events", type=int, default=1_000_000, help="events in a callgrind window")
     p.add_argument("--cg-warm", type=int, default=50_000, help="events warming the simulated caches")
     p.add_argument("--functions", type=int, default=0, help="callgrind: the K costliest functions")
     p.add_argument("--repeats", type=int, default=8, help="time: rounds")

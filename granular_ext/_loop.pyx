@@ -38,8 +38,9 @@ from libc.stdint cimport int64_t, uint32_t, uint64_t
 from granular_ext._boundaries cimport (Boundary, py_predict, py_contact, KIND_PAIR,
                                        KIND_WALL, KIND_BASE, KIND_WALL_STABILISER,
                                        KIND_BASE_STABILISER, N_KINDS)
-from granular_ext._rules cimport CollisionRule, call_restitution
-from granular_ext._tangential cimport RoughRule
+from granular_ext._rules cimport CollisionRule, ConstantRestitution, call_restitution
+from granular_ext._tangential cimport (RoughRule, TangentialLaw, ConstantTangential, WaltonFriction,
+                                       call_beta)
 from granular_ext._records cimport (Particle, Ev, Closed, Bed, Periodic, Layout, LAYOUT_CLOSED,
                                     LAYOUT_BED, LAYOUT_PERIODIC, NL_SHIFT, NL_MASK, CENTRE,
                                     PJ_UNKNOWN, prefetch, expect)
@@ -58,6 +59,9 @@ from granular_ext._impacts cimport (C_PART, speed2, is_slow, pair_normal, normal
                                     pair_impulse, boundary_reflect, base_stabiliser,
                                     wall_stabiliser, part)
 from granular_ext._ledger cimport Ledger, ledger_book, ledger_add_energy, ledger_add_rotation
+from granular_ext._rough_impacts cimport (pair_slip, boundary_slip, pair_tangential_mass,
+                                          boundary_tangential_mass, spin_factor, pair_tangential_kick,
+                                          boundary_tangential_kick, walton_beta)
 
 from granular_ext._dtypes import (EV_DTYPE, CALENDAR_DTYPE, CELLREC_DTYPE, CELLREC_AXIS_DTYPE,
                                   CELLREC_IN_EV_DTYPE, CELLLINK_DTYPE, MAX_AXIS_CELLS)
@@ -76,6 +80,14 @@ cnp.import_array()
 # ones) is predicted the usual way
 cdef enum:
     GATHER_MAX = 128
+
+# the tangential law of a rough scene's impacts (Engine.rough_law): a compiled
+# or Python law through call_beta, or a shipped law read directly (its
+# parameters were range-checked at construction, and so is its beta)
+cdef enum:
+    ROUGH_ANY_LAW = 0
+    ROUGH_CONSTANT = 1
+    ROUGH_WALTON = 2
 
 # C constants (the hot loop must not touch Python objects), with Python aliases
 cdef enum:
@@ -156,6 +168,26 @@ cdef class Engine:
     cdef object _spins, _inertia
     cdef double* spins
     cdef double* inertia
+    # an exact RoughRule's impact runs inline here (rough_inline; a subclass
+    # through its c_pair / c_boundary): its laws, the shipped tangential
+    # laws read directly (rough_law: ROUGH_*), and, where every particle has
+    # its species' mass and radius (rough_tables), the per-species factors
+    # of _rough_tables
+    cdef bint rough_inline, rough_normal_py, rough_law_py, rough_tables, rough_constant_normal
+    cdef int rough_law, rough_ns
+    cdef object _rough_restitution
+    cdef double* rough_restitution    # an exact ConstantRestitution's: (S, S) pair, (S,) wall, (S,) base
+    cdef CollisionRule rough_normal
+    cdef TangentialLaw rough_tangential
+    cdef ConstantTangential rough_constant
+    cdef WaltonFriction rough_walton
+    cdef object _rough_table
+    cdef double* rough_pair_mt        # (ns, ns) m_t of a pair of species
+    cdef double* rough_pair_ratio     # (ns, ns) m_n / m_t
+    cdef double* rough_bound_mt       # (ns,) m_t at a boundary
+    cdef double* rough_bound_ratio    # (ns,) m / m_t
+    cdef double* rough_spin           # (ns,) r / I = 1 / (q m r)
+    cdef double* rough_half_inertia   # (ns,) I / 2 = q m r^2 / 2 (the rotational energy's factor)
     # stabilisers
     cdef readonly double wall_speed, base_rest_speed
     # ledger: (row, species a, species b) -> count, energy (Neumaier sums)
@@ -386,6 +418,78 @@ cdef class Engine:
         self.spins = <double*>cnp.PyArray_DATA(self._spins)
         if spins is not None:
             self.set_spins(spins)
+        self.rough_inline = type(rule) is RoughRule
+        self.rough_normal = self.rough.normal
+        self.rough_normal_py = self.rough.normal_python
+        self.rough_tangential = self.rough.tangential
+        self.rough_law_py = self.rough.tangential_python
+        self.rough_constant = None
+        self.rough_walton = None
+        self.rough_law = ROUGH_ANY_LAW
+        if type(self.rough_tangential) is ConstantTangential:
+            self.rough_law = ROUGH_CONSTANT
+            self.rough_constant = <ConstantTangential>self.rough_tangential
+        elif type(self.rough_tangential) is WaltonFriction:
+            self.rough_law = ROUGH_WALTON
+            self.rough_walton = <WaltonFriction>self.rough_tangential
+        # (a ConstantRestitution's coefficients were range-checked when made)
+        self.rough_constant_normal = type(self.rough_normal) is ConstantRestitution
+        if self.rough_constant_normal:
+            S = self.S
+            self._rough_restitution = np.ascontiguousarray(np.concatenate(
+                [np.asarray(rule.normal.pair, dtype=np.float64)[:S, :S].reshape(-1),
+                 np.asarray(rule.normal.wall, dtype=np.float64)[:S],
+                 np.asarray(rule.normal.base, dtype=np.float64)[:S]]))
+            self.rough_restitution = <double*>cnp.PyArray_DATA(self._rough_restitution)
+        self._rough_tables()
+
+    def _rough_tables(self):
+        """The rough impact's per-species factors (m_t, m_n / m_t, r / I,
+        I / 2 of pairs and at boundaries), computed by the very expressions
+        RoughRule.c_pair / c_boundary evaluate per impact, so a table's
+        impact is theirs bit for bit; none (rough_tables false) unless every
+        particle has its species' mass and radius."""
+        cdef int a, b, ns
+        cdef double ma, mb, qa, qb, mt, r
+        cdef double[::1] t
+        self.rough_tables = False
+        if not self.has_spin:
+            return
+        ns = self.S
+        radii = self._radius_of_class[self._record_halves()[:, 30]]
+        rsp = np.zeros(ns, dtype=np.float64)
+        sp = self._species
+        if self.N and (sp.min() < 0 or sp.max() >= ns):
+            return
+        if self.N:
+            rsp[sp[::-1]] = radii[::-1]        # (the first particle of each species)
+        if not (self.mass_by_species and np.array_equal(rsp[sp], radii)):
+            return
+        self._rough_table = np.zeros(2 * ns * ns + 4 * ns, dtype=np.float64)
+        t = self._rough_table
+        self.rough_ns = ns
+        self.rough_pair_mt = &t[0]
+        self.rough_pair_ratio = &t[ns * ns]
+        self.rough_bound_mt = &t[2 * ns * ns]
+        self.rough_bound_ratio = &t[2 * ns * ns + ns]
+        self.rough_spin = &t[2 * ns * ns + 2 * ns]
+        self.rough_half_inertia = &t[2 * ns * ns + 3 * ns]
+        for a in range(ns):
+            ma = self.species_mass[a]
+            qa = self.inertia[a]
+            for b in range(ns):
+                mb = self.species_mass[b]
+                qb = self.inertia[b]
+                mt = pair_tangential_mass(ma, mb, qa, qb)
+                self.rough_pair_mt[a * ns + b] = mt
+                self.rough_pair_ratio[a * ns + b] = (ma * mb / (ma + mb)) / mt
+            mt = boundary_tangential_mass(ma, qa)
+            self.rough_bound_mt[a] = mt
+            self.rough_bound_ratio[a] = ma / mt
+            r = rsp[a]
+            self.rough_spin[a] = spin_factor(ma, r, qa)
+            self.rough_half_inertia[a] = 0.5 * qa * ma * r * r
+        self.rough_tables = True
 
     def set_spins(self, spins):
         """Set the angular velocities ((N, 3), the user's particle order)."""
@@ -1158,7 +1262,7 @@ cdef class Engine:
         slow = is_slow(u, e0i + e0j)
         if u > 0.0:
             if expect(self.has_spin, 0) and not simultaneous:
-                c = self._rough_pair(i, j, si, sj, n, mi, mj, T)
+                c = self._rough_pair(i, j, si, sj, n, u, mi, mj, T)
             else:
                 c = call_restitution(self.rule, self.rule_py, KIND_PAIR, self.user_index[i],
                                      self.user_index[j], si, sj, u, T)
@@ -1195,11 +1299,11 @@ cdef class Engine:
             self._predict_full(j)
         return status
 
-    cdef double _rough_pair(self, int i, int j, int si, int sj, const double* n, double mi, double mj,
-                            double T) except? -2.0:
-        """A rough pair impact (RoughRule.c_pair: Eq. (1), then the
-        tangential impulse on velocities and spins), its rotational energy
-        change booked; returns the normal restitution.
+    cdef inline double _rough_pair(self, int i, int j, int si, int sj, const double* n, double u, double mi,
+                            double mj, double T) except? -2.0:
+        """A rough pair impact approaching at u > 0 (RoughRule.c_pair's:
+        Eq. (1), then the tangential impulse on velocities and spins), its
+        rotational energy change booked; returns the normal restitution.
 
         Not for a simultaneous contact (a partner's previous event at the
         same instant): the loop resolves contacts one after another, and a
@@ -1215,27 +1319,95 @@ cdef class Engine:
         cdef double* wa = &self.spins[3 * i]
         cdef double* wb = &self.spins[3 * j]
         cdef double ra = self.radius_of_class[a.radius_class], rb = self.radius_of_class[b.radius_class]
-        cdef double w0a = speed2(wa), w0b = speed2(wb), c
-        c = self.rough.c_pair(self.user_index[i], self.user_index[j], si, sj, a.v, b.v, wa, wb, n,
-                              mi, mj, ra, rb, T)
-        ledger_add_rotation(&self.ledger, KIND_PAIR, si, sj,
-                            0.5 * self.inertia[si] * mi * ra * ra * (speed2(wa) - w0a))
-        ledger_add_rotation(&self.ledger, KIND_PAIR, sj, si,
-                            0.5 * self.inertia[sj] * mj * rb * rb * (speed2(wb) - w0b))
+        cdef double w0a = speed2(wa), w0b = speed2(wb), c, s, mt, ratio, sa, sb, ha, hb
+        cdef double gt[3]
+        cdef int ui = self.user_index[i], uj = self.user_index[j], k
+        if not self.rough_inline:
+            c = self.rough.c_pair(ui, uj, si, sj, a.v, b.v, wa, wb, n, mi, mj, ra, rb, T)
+            ha = 0.5 * self.inertia[si] * mi * ra * ra
+            hb = 0.5 * self.inertia[sj] * mj * rb * rb
+        else:
+            if self.rough_constant_normal:
+                c = self._constant_restitution(KIND_PAIR, si, sj)
+            else:
+                c = call_restitution(self.rough_normal, self.rough_normal_py, KIND_PAIR, ui, uj, si, sj, u, T)
+            pair_impulse(a.v, b.v, n, mi, mj, c, u)
+            # g_t is unchanged by the normal impulse (it acts along n only)
+            s = pair_slip(gt, a.v, b.v, wa, wb, n, ra, rb)
+            if self.rough_tables:
+                k = si * self.rough_ns + sj
+                mt = self.rough_pair_mt[k]
+                ratio = self.rough_pair_ratio[k]
+                sa = self.rough_spin[si]
+                sb = self.rough_spin[sj]
+                ha = self.rough_half_inertia[si]
+                hb = self.rough_half_inertia[sj]
+            else:
+                mt = pair_tangential_mass(mi, mj, self.inertia[si], self.inertia[sj])
+                ratio = (mi * mj / (mi + mj)) / mt
+                sa = spin_factor(mi, ra, self.inertia[si])
+                sb = spin_factor(mj, rb, self.inertia[sj])
+                ha = 0.5 * self.inertia[si] * mi * ra * ra
+                hb = 0.5 * self.inertia[sj] * mj * rb * rb
+            pair_tangential_kick(a.v, b.v, wa, wb, n, gt, mi, mj, sa, sb, mt,
+                                 self._rough_beta(KIND_PAIR, ui, uj, si, sj, c, u, s, ratio))
+        ledger_add_rotation(&self.ledger, KIND_PAIR, si, sj, ha * (speed2(wa) - w0a))
+        ledger_add_rotation(&self.ledger, KIND_PAIR, sj, si, hb * (speed2(wb) - w0b))
         return c
 
-    cdef double _rough_boundary(self, int i, int kind, int row, int si, const double* n, const double* vw,
-                                double mi, double T) except? -2.0:
-        """A rough boundary impact (RoughRule.c_boundary: Eqs. (3)/(4), then
-        the tangential impulse), its rotational energy change booked under
-        ``row``; returns the normal restitution (not for a simultaneous
-        contact: see _rough_pair)."""
+    cdef inline double _constant_restitution(self, int kind, int si, int sj) noexcept:
+        """ConstantRestitution.c_restitution from the engine's copy of its table."""
+        if kind == KIND_PAIR:
+            return self.rough_restitution[si * self.S + sj]
+        if kind == KIND_WALL:
+            return self.rough_restitution[self.S * self.S + si]
+        return self.rough_restitution[self.S * self.S + self.S + si]
+
+    cdef inline double _rough_beta(self, int kind, int ui, int uj, int si, int sj, double c, double u,
+                                   double s, double ratio) except? -2.0:
+        """The tangential restitution of a rough impact (the law's c_beta or
+        beta; a shipped law's read here)."""
+        if self.rough_law == ROUGH_CONSTANT:
+            return self.rough_constant._beta[kind]
+        if self.rough_law == ROUGH_WALTON:
+            return walton_beta(self.rough_walton._mu[kind], self.rough_walton._beta0[kind], c, u, s, ratio)
+        return call_beta(self.rough_tangential, self.rough_law_py, kind, ui, uj, si, sj, c, u, s, ratio)
+
+    cdef inline double _rough_boundary(self, int i, int kind, int row, int si, const double* n, const double* vw,
+                                double u, double mi, double T) except? -2.0:
+        """A rough boundary impact approaching at u > 0 (RoughRule.c_boundary's:
+        Eqs. (3)/(4), then the tangential impulse), its rotational energy
+        change booked under ``row``; returns the normal restitution (not for
+        a simultaneous contact: see _rough_pair)."""
         cdef Particle* q = &self.particles[i]
         cdef double* w = &self.spins[3 * i]
         cdef double r = self.radius_of_class[q.radius_class]
-        cdef double w0 = speed2(w), c
-        c = self.rough.c_boundary(kind, self.user_index[i], si, q.v, w, vw, n, mi, r, T)
-        ledger_add_rotation(&self.ledger, row, si, si, 0.5 * self.inertia[si] * mi * r * r * (speed2(w) - w0))
+        cdef double w0 = speed2(w), c, s, mt, ratio, sw, h
+        cdef double gt[3]
+        cdef int ui = self.user_index[i]
+        if not self.rough_inline:
+            c = self.rough.c_boundary(kind, ui, si, q.v, w, vw, n, mi, r, T)
+            h = 0.5 * self.inertia[si] * mi * r * r
+        else:
+            if self.rough_constant_normal:
+                c = self._constant_restitution(kind, si, si)
+            else:
+                c = call_restitution(self.rough_normal, self.rough_normal_py, kind, ui, -1, si, si, u, T)
+            boundary_reflect(q.v, n, c, u)
+            s = boundary_slip(gt, q.v, vw, w, n, r)
+            if self.rough_tables:
+                mt = self.rough_bound_mt[si]
+                ratio = self.rough_bound_ratio[si]
+                sw = self.rough_spin[si]
+                h = self.rough_half_inertia[si]
+            else:
+                mt = boundary_tangential_mass(mi, self.inertia[si])
+                ratio = mi / mt
+                sw = spin_factor(mi, r, self.inertia[si])
+                h = 0.5 * self.inertia[si] * mi * r * r
+            boundary_tangential_kick(q.v, w, n, gt, mi, sw, mt,
+                                     self._rough_beta(kind, ui, -1, si, si, c, u, s, ratio))
+        ledger_add_rotation(&self.ledger, row, si, si, h * (speed2(w) - w0))
         return c
 
     cdef inline void _count_collision(self, int i) noexcept:
@@ -1274,7 +1446,7 @@ cdef class Engine:
             self.n_base_stabiliser += 1
         elif u > 0.0:
             if expect(self.has_spin, 0) and not simultaneous:
-                c = self._rough_boundary(i, kind, row, si, n, vw, mi, T)
+                c = self._rough_boundary(i, kind, row, si, n, vw, u, mi, T)
             else:
                 c = call_restitution(self.rule, self.rule_py, kind, self.user_index[i], -1, si, si, u, T)
                 boundary_reflect(q.v, n, c, u)
@@ -1721,6 +1893,7 @@ cdef class Engine:
             u = int(st["ring"][k])
             self.ring[k] = int(inv[u]) if u >= 0 else -1
         self._mass_table()
+        self._rough_tables()        # (the state's masses and radii)
         self._update_ci()
         self._build_occupancy()
         if lists is not None:

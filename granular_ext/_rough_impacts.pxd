@@ -57,24 +57,25 @@ cdef inline double boundary_tangential_mass(double m, double q) noexcept nogil:
     return m * q / (1.0 + q)
 
 
-cdef inline void pair_tangential_impulse(double* va, double* vb, double* wa, double* wb,
-                                         const double* n, const double* gt, double ma, double mb,
-                                         double ra, double rb, double qa, double qb,
-                                         double mt, double beta) noexcept nogil:
-    """Apply J_t = -m_t (1 + beta) g_t to a (and -J_t to b): dv_a = J_t/ma,
-    dv_b = -J_t/mb, dw = r/I n x J_t on both.  Nothing at beta = -1."""
+cdef inline double spin_factor(double m, double r, double q) noexcept nogil:
+    """r / I = 1 / (q m r): a tangential impulse J at the contact point turns
+    the spin by (r / I) n x J."""
+    return 1.0 / (q * m * r)
+
+
+cdef inline void pair_tangential_kick(double* va, double* vb, double* wa, double* wb,
+                                      const double* n, const double* gt, double ma, double mb,
+                                      double sa, double sb, double mt, double beta) noexcept nogil:
+    """pair_tangential_impulse with each sphere's r / I given (spin_factor)."""
     cdef double J[3]
     cdef double nxJ[3]
     cdef double f = -mt * (1.0 + beta)
-    cdef double sa, sb
     cdef int k
     if f == 0.0:
         return
     for k in range(3):
         J[k] = f * gt[k]
     cross(nxJ, n, J)
-    sa = 1.0 / (qa * ma * ra)
-    sb = 1.0 / (qb * mb * rb)
     for k in range(3):
         va[k] += J[k] / ma
         vb[k] -= J[k] / mb
@@ -82,21 +83,48 @@ cdef inline void pair_tangential_impulse(double* va, double* vb, double* wa, dou
         wb[k] += sb * nxJ[k]
 
 
-cdef inline void boundary_tangential_impulse(double* v, double* w, const double* n, const double* gt,
-                                             double m, double r, double q, double mt,
-                                             double beta) noexcept nogil:
-    """J_t = -m_t (1 + beta) g_t on a sphere at a boundary (no spin of its own)."""
+cdef inline void pair_tangential_impulse(double* va, double* vb, double* wa, double* wb,
+                                         const double* n, const double* gt, double ma, double mb,
+                                         double ra, double rb, double qa, double qb,
+                                         double mt, double beta) noexcept nogil:
+    """Apply J_t = -m_t (1 + beta) g_t to a (and -J_t to b): dv_a = J_t/ma,
+    dv_b = -J_t/mb, dw = r/I n x J_t on both.  Nothing at beta = -1."""
+    pair_tangential_kick(va, vb, wa, wb, n, gt, ma, mb, spin_factor(ma, ra, qa),
+                         spin_factor(mb, rb, qb), mt, beta)
+
+
+cdef inline void boundary_tangential_kick(double* v, double* w, const double* n, const double* gt,
+                                          double m, double s, double mt, double beta) noexcept nogil:
+    """boundary_tangential_impulse with the sphere's r / I given (spin_factor)."""
     cdef double J[3]
     cdef double nxJ[3]
     cdef double f = -mt * (1.0 + beta)
-    cdef double s
     cdef int k
     if f == 0.0:
         return
     for k in range(3):
         J[k] = f * gt[k]
     cross(nxJ, n, J)
-    s = 1.0 / (q * m * r)
     for k in range(3):
         v[k] += J[k] / m
         w[k] += s * nxJ[k]
+
+
+cdef inline void boundary_tangential_impulse(double* v, double* w, const double* n, const double* gt,
+                                             double m, double r, double q, double mt,
+                                             double beta) noexcept nogil:
+    """J_t = -m_t (1 + beta) g_t on a sphere at a boundary (no spin of its own)."""
+    boundary_tangential_kick(v, w, n, gt, m, spin_factor(m, r, q), mt, beta)
+
+
+cdef inline double walton_beta(double mu, double beta0, double e, double gn, double gt,
+                               double ratio) noexcept nogil:
+    """Walton's beta = min(beta0, -1 + mu (1 + e) ratio |g_n| / |g_t|): sticking
+    (beta0) while the impulse it needs lies within the Coulomb cone
+    |J_t| <= mu |J_n|, sliding on the cone beyond.  In [-1, beta0] for
+    mu >= 0, e >= 0, ratio > 0 (WaltonFriction's checked parameters)."""
+    cdef double slide
+    if gt <= 0.0:
+        return beta0
+    slide = -1.0 + mu * (1.0 + e) * ratio * (gn / gt)
+    return slide if slide < beta0 else beta0

@@ -27,7 +27,7 @@ from granular_ext._rules import overrides_in_python, _inner_state, _set_inner_st
 from granular_ext._impacts cimport pair_impulse, boundary_reflect, normal_approach
 from granular_ext._rough_impacts cimport (pair_slip, boundary_slip, pair_tangential_mass,
                                           boundary_tangential_mass, pair_tangential_impulse,
-                                          boundary_tangential_impulse)
+                                          boundary_tangential_impulse, walton_beta)
 
 _BETA = "a tangential restitution in [-1, 1] (-1 smooth, +1 perfectly rough)"
 _MU = "a Coulomb friction coefficient >= 0"
@@ -161,17 +161,6 @@ cdef class ConstantTangential(TangentialLaw):
         return f"ConstantTangential(pair={self._beta[0]!r}, wall={self._beta[1]!r}, base={self._beta[2]!r})"
 
 
-cdef inline double _walton(double mu, double beta0, double e, double gn, double gt, double ratio) noexcept:
-    """Walton's beta = min(beta0, -1 + mu (1 + e) ratio |g_n| / |g_t|): sticking
-    (beta0) while the impulse it needs lies within the Coulomb cone
-    |J_t| <= mu |J_n|, sliding on the cone beyond."""
-    cdef double slide
-    if gt <= 0.0:
-        return beta0
-    slide = -1.0 + mu * (1.0 + e) * ratio * (gn / gt)
-    return slide if slide < beta0 else beta0
-
-
 cdef class WaltonFriction(TangentialLaw):
     """Walton's three-parameter model (with the normal restitution e of the
     rule's normal law): Coulomb friction ``mu`` and the tangential restitution
@@ -195,13 +184,13 @@ cdef class WaltonFriction(TangentialLaw):
 
     cdef double c_beta(self, int kind, int i, int j, int si, int sj, double e,
                        double gn, double gt, double ratio) except? -2.0:
-        return _walton(self._mu[kind], self._beta0[kind], e, gn, gt, ratio)
+        return walton_beta(self._mu[kind], self._beta0[kind], e, gn, gt, ratio)
 
     def beta(self, int kind, int i, int j, int species_i, int species_j, double restitution,
              double normal_speed, double tangential_speed, double mass_ratio):
         _check_kind(type(self).__name__ + ".beta", kind)
-        return _walton(self._mu[kind], self._beta0[kind], restitution, normal_speed,
-                       tangential_speed, mass_ratio)
+        return walton_beta(self._mu[kind], self._beta0[kind], restitution, normal_speed,
+                           tangential_speed, mass_ratio)
 
     @property
     def mu(self):
