@@ -19,18 +19,22 @@ Modes:
 * ``callgrind``: each law in its own process under ``valgrind --tool=callgrind
   --instr-atstart=no``; after the warm-up ``--cg-warm`` events run
   instrumented (warming the simulated caches), the counts are zeroed, and the
-  window of ``--events`` events is counted.  Prints, per law, instructions per
-  collision and per event, the events by kind, and the ratio to ``smooth``
-  (collisions per instruction, rough / smooth: the target's figure, free of
-  the machine's load); with ``--functions K`` the K costliest functions' own
-  instructions per collision, each law beside the others.
+  window of ``--events`` events is counted, for each placement of
+  ``--seeds``.  Prints, per law and seed, instructions per collision and per
+  event, the events by kind, and the ratio to ``smooth`` (collisions per
+  instruction, rough / smooth: the target's figure, free of the machine's
+  load), then every seed's window pooled (all instructions over all
+  collisions: a bed's state drifts, and one window's ratio with it); with
+  ``--functions K`` the K costliest functions' own instructions per
+  collision, each law beside the others, and the same split into the parts
+  of the loop (the impact, cell crossings, predictions, the rest).
 * ``time``: every law in one process, warmed up, then ``--repeats`` rounds of
   a window of ``--window`` collisions per sphere for each law in turn (the
   order reversed every round); prints each law's CPU-time collision rate per
   round and its ratio to ``smooth`` in the same round (median and range).
 * ``window``: one law's callgrind window (run by ``callgrind``).
 
-    python benchmarks/rough_speed.py callgrind --functions 25
+    python benchmarks/rough_speed.py callgrind --functions 25 --seeds 0 1 2
     python benchmarks/rough_speed.py time --repeats 8
 """
 from __future__ import annotations
@@ -65,6 +69,27 @@ def scene(law: str, seed: int = 0):
     return sc.evolve(rule=RoughRule(normal, tangential))
 
 
+#: the parts of a collision's cost, by function name (the first that matches)
+PARTS = {
+    "impact (collide, rough kernel, laws, contact)":
+        r"_collide_|_rough_|RoughRule_|call_beta|call_restitution|c_restitution|c_beta|c_contact",
+    "cell crossings (_cross_cell)": r"_cross_cell",
+    "predictions (pair search, boundaries, crossings)":
+        r"fold_candidates|_scan_bits|_predict|c_predict|Base__|floor",
+    "the rest (event loop, calendar, Python)": r".",
+}
+
+
+def _part(funcs: dict, part: str) -> float:
+    """Instructions per collision of ``funcs`` in ``part`` (see PARTS)."""
+    import re
+
+    def first(name):
+        return next(p for p, rx in PARTS.items() if re.search(rx, name))
+
+    return sum(v for k, v in funcs.items() if first(k) == part)
+
+
 def _counts(sim) -> dict:
     c = sim._engine.counters()
     return {k: c[k] for k in ("events", "collisions", *KINDS)}
@@ -80,7 +105,7 @@ def cmd_window(args) -> None:
     from granular.simulation import Simulation
 
     cg = _shim()
-    sim = Simulation(scene(args.laws[0], args.seed))
+    sim = Simulation(scene(args.laws[0], args.seeds[0]))
     sim.run(collisions_per_particle=args.warm)
     cg.cg_start()
     sim.run(events=args.cg_warm)
@@ -109,49 +134,72 @@ def _functions(path: str) -> dict:
     return out
 
 
-def cmd_callgrind(args) -> None:
+def _window(law: str, seed: int, args) -> tuple[dict, dict]:
+    """One law's callgrind window: (its counts and instructions, own
+    instructions per collision by function if ``--functions``)."""
     from fluid_race import _totals
 
-    rows, funcs = {}, {}
     here = os.path.dirname(os.path.abspath(__file__))
-    for law in args.laws:
-        folder = tempfile.mkdtemp(prefix="rough_speed_cg_")
-        out = os.path.join(folder, "callgrind.out")
-        argv = [sys.executable, os.path.abspath(__file__), "window", "--laws", law, "--seed", str(args.seed),
-                "--warm", str(args.warm), "--events", str(args.events), "--cg-warm", str(args.cg_warm)]
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [here, os.environ.get("PYTHONPATH")])))
-        r = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", "--dump-instr=no",
-                            f"--callgrind-out-file={out}.%p", *argv], capture_output=True, text=True,
-                           check=False, env=env)
-        if r.returncode != 0:
-            raise RuntimeError(f"callgrind window of {law} failed: {r.stderr[-800:]}")
-        row = json.loads([ln for ln in r.stdout.splitlines() if ln.startswith("{")][-1])
-        paths = [os.path.join(folder, f) for f in sorted(os.listdir(folder))]
-        window = max(paths, key=lambda p: _totals(p).get("Ir", 0))
-        ir = _totals(window)["Ir"]
-        c, e = row["collisions"], row["events"]
-        row.update({"Ir": ir, "Ir_per_collision": round(ir / c, 1), "Ir_per_event": round(ir / e, 1),
-                    "events_per_collision": round(e / c, 4)})
-        rows[law] = row
-        if args.functions:
-            funcs[law] = {k: v / c for k, v in _functions(window).items()}
-        print(json.dumps(row), flush=True)
-    if "smooth" in rows:
-        base = rows["smooth"]["Ir_per_collision"]
-        for law, row in rows.items():
-            print(json.dumps({"law": law, "collisions_per_instruction_vs_smooth":
-                              round(base / row["Ir_per_collision"], 4)}), flush=True)
+    folder = tempfile.mkdtemp(prefix="rough_speed_cg_")
+    out = os.path.join(folder, "callgrind.out")
+    argv = [sys.executable, os.path.abspath(__file__), "window", "--laws", law, "--seeds", str(seed),
+            "--warm", str(args.warm), "--events", str(args.events), "--cg-warm", str(args.cg_warm)]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [here, os.environ.get("PYTHONPATH")])))
+    r = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", "--dump-instr=no",
+                        f"--callgrind-out-file={out}.%p", *argv], capture_output=True, text=True,
+                       check=False, env=env)
+    if r.returncode != 0:
+        raise RuntimeError(f"callgrind window of {law} failed: {r.stderr[-800:]}")
+    row = json.loads([ln for ln in r.stdout.splitlines() if ln.startswith("{")][-1])
+    paths = [os.path.join(folder, f) for f in sorted(os.listdir(folder))]
+    window = max(paths, key=lambda p: _totals(p).get("Ir", 0))
+    ir = _totals(window)["Ir"]
+    c, e = row["collisions"], row["events"]
+    row.update({"seed": seed, "Ir": ir, "Ir_per_collision": round(ir / c, 1), "Ir_per_event": round(ir / e, 1),
+                "events_per_collision": round(e / c, 4)})
+    funcs = {k: v / c for k, v in _functions(window).items()} if args.functions else {}
+    return row, funcs
+
+
+def cmd_callgrind(args) -> None:
+    rows, funcs = {}, {}
+    for seed in args.seeds:
+        for law in args.laws:
+            row, f = _window(law, seed, args)
+            rows[law, seed] = row
+            for k, v in f.items():       # (pooled over the seeds, per collision)
+                funcs.setdefault(law, {}).setdefault(k, 0.0)
+                funcs[law][k] += v * row["collisions"]
+            print(json.dumps(row), flush=True)
+        if "smooth" in args.laws:
+            base = rows["smooth", seed]["Ir_per_collision"]
+            print(json.dumps({"seed": seed, **{law: round(base / rows[law, seed]["Ir_per_collision"], 4)
+                                               for law in args.laws}}), flush=True)
+    # every seed's window pooled: all its instructions over all its collisions
+    pooled = {law: (sum(rows[law, s]["Ir"] for s in args.seeds),
+                    sum(rows[law, s]["collisions"] for s in args.seeds)) for law in args.laws}
+    per = {law: ir / c for law, (ir, c) in pooled.items()}
+    print(json.dumps({"pooled_Ir_per_collision": {law: round(v, 1) for law, v in per.items()},
+                      "seeds": args.seeds}), flush=True)
+    if "smooth" in per:
+        print(json.dumps({"pooled_collisions_per_instruction_vs_smooth":
+                          {law: round(per["smooth"] / v, 4) for law, v in per.items()}}), flush=True)
     if funcs:
         laws = list(funcs)
-        total = {}
-        for f in funcs.values():
-            for k, v in f.items():
-                total[k] = max(total.get(k, 0.0), v)
-        print("\nown instructions per collision (the window's collisions of each law)")
+        f = {law: {k: v / pooled[law][1] for k, v in funcs[law].items()} for law in laws}
+        top = {}
+        for law in laws:
+            for k, v in f[law].items():
+                top[k] = max(top.get(k, 0.0), v)
+        print("\nown instructions per collision (every seed's window pooled)")
         print(f"{'function':60s}" + "".join(f"{law:>10s}" for law in laws))
-        for name in sorted(total, key=total.get, reverse=True)[:args.functions]:
-            print(f"{name[:60]:60s}" + "".join(f"{funcs[law].get(name, 0.0):10.1f}" for law in laws))
-        print(f"{'(all)':60s}" + "".join(f"{rows[law]['Ir_per_collision']:10.1f}" for law in laws))
+        for name in sorted(top, key=top.get, reverse=True)[:args.functions]:
+            short = name.split("_loop_6Engine_", 1)[-1] if "_loop_6Engine_" in name else name
+            print(f"{short[-60:]:60s}" + "".join(f"{f[law].get(name, 0.0):10.1f}" for law in laws))
+        print(f"{'(all)':60s}" + "".join(f"{per[law]:10.1f}" for law in laws))
+        print("\nthe same, by part of the loop")
+        for part in PARTS:
+            print(f"{part:60s}" + "".join(f"{_part(f[law], part):10.1f}" for law in laws))
 
 
 def cmd_time(args) -> None:
@@ -159,7 +207,7 @@ def cmd_time(args) -> None:
 
     sims = {}
     for law in args.laws:
-        sims[law] = Simulation(scene(law, args.seed))
+        sims[law] = Simulation(scene(law, args.seeds[0]))
         sims[law].run(collisions_per_particle=args.warm)
     rates = {law: [] for law in args.laws}
     order = list(args.laws)
@@ -186,7 +234,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("mode", choices=("time", "window", "callgrind"))
     p.add_argument("--laws", nargs="+", choices=LAWS, default=list(LAWS))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                   help="placements (callgrind: one window each, then pooled; time: the first)")
     p.add_argument("--warm", type=float, default=500.0,
                    help="collisions per sphere before measuring (granular bench's paper warm-up)")
     p.add_argument("--events", type=int, default=1_000_000, help="events in a callgrind window")

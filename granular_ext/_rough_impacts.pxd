@@ -66,21 +66,32 @@ cdef inline double spin_factor(double m, double r, double q) noexcept nogil:
 cdef inline void pair_tangential_kick(double* va, double* vb, double* wa, double* wb,
                                       const double* n, const double* gt, double ma, double mb,
                                       double sa, double sb, double mt, double beta) noexcept nogil:
-    """pair_tangential_impulse with each sphere's r / I given (spin_factor)."""
-    cdef double J[3]
-    cdef double nxJ[3]
+    """pair_tangential_impulse with each sphere's r / I given (spin_factor).
+    Written out per component (each component's arithmetic as a loop over k
+    would do it): no loop for the compiler to vectorise behind run-time
+    checks that the four arrays do not overlap."""
     cdef double f = -mt * (1.0 + beta)
-    cdef int k
+    cdef double J0, J1, J2, x0, x1, x2
     if f == 0.0:
         return
-    for k in range(3):
-        J[k] = f * gt[k]
-    cross(nxJ, n, J)
-    for k in range(3):
-        va[k] += J[k] / ma
-        vb[k] -= J[k] / mb
-        wa[k] += sa * nxJ[k]
-        wb[k] += sb * nxJ[k]
+    J0 = f * gt[0]
+    J1 = f * gt[1]
+    J2 = f * gt[2]
+    x0 = n[1] * J2 - n[2] * J1          # n x J_t, as cross()
+    x1 = n[2] * J0 - n[0] * J2
+    x2 = n[0] * J1 - n[1] * J0
+    va[0] += J0 / ma
+    va[1] += J1 / ma
+    va[2] += J2 / ma
+    vb[0] -= J0 / mb
+    vb[1] -= J1 / mb
+    vb[2] -= J2 / mb
+    wa[0] += sa * x0
+    wa[1] += sa * x1
+    wa[2] += sa * x2
+    wb[0] += sb * x0
+    wb[1] += sb * x1
+    wb[2] += sb * x2
 
 
 cdef inline void pair_tangential_impulse(double* va, double* vb, double* wa, double* wb,
@@ -95,19 +106,21 @@ cdef inline void pair_tangential_impulse(double* va, double* vb, double* wa, dou
 
 cdef inline void boundary_tangential_kick(double* v, double* w, const double* n, const double* gt,
                                           double m, double s, double mt, double beta) noexcept nogil:
-    """boundary_tangential_impulse with the sphere's r / I given (spin_factor)."""
-    cdef double J[3]
-    cdef double nxJ[3]
+    """boundary_tangential_impulse with the sphere's r / I given (spin_factor),
+    written out per component as pair_tangential_kick."""
     cdef double f = -mt * (1.0 + beta)
-    cdef int k
+    cdef double J0, J1, J2
     if f == 0.0:
         return
-    for k in range(3):
-        J[k] = f * gt[k]
-    cross(nxJ, n, J)
-    for k in range(3):
-        v[k] += J[k] / m
-        w[k] += s * nxJ[k]
+    J0 = f * gt[0]
+    J1 = f * gt[1]
+    J2 = f * gt[2]
+    v[0] += J0 / m
+    v[1] += J1 / m
+    v[2] += J2 / m
+    w[0] += s * (n[1] * J2 - n[2] * J1)
+    w[1] += s * (n[2] * J0 - n[0] * J2)
+    w[2] += s * (n[0] * J1 - n[1] * J0)
 
 
 cdef inline void boundary_tangential_impulse(double* v, double* w, const double* n, const double* gt,
