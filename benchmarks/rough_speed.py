@@ -155,8 +155,8 @@ def _window(law: str, seed: int, args) -> tuple[dict, dict]:
     window = max(paths, key=lambda p: _totals(p).get("Ir", 0))
     ir = _totals(window)["Ir"]
     c, e = row["collisions"], row["events"]
-    row.update({"seed": seed, "Ir": ir, "Ir_per_collision": round(ir / c, 1), "Ir_per_event": round(ir / e, 1),
-                "events_per_collision": round(e / c, 4)})
+    row.update({"seed": seed, "Ir": ir, "Ir_per_collision": round(ir / c, 1),
+                "Ir_per_event": round(ir / e, 1), "events_per_collision": round(e / c, 4)})
     funcs = {k: v / c for k, v in _functions(window).items()} if args.functions else {}
     return row, funcs
 

@@ -22,25 +22,11 @@ import warnings
 
 import numpy as np
 import pytest
+from test_engine_digests import PyConstantRule
 
 import granular
 from granular.rough import ConstantTangential, RoughRule, TangentialLaw, WaltonFriction
-from granular.rules import CollisionRule, ConstantRestitution, ViscoelasticRestitution
-
-
-class PyRestitution(CollisionRule):
-    """The scene's constant coefficients in plain Python (the generic normal path)."""
-
-    def __init__(self, restitution):
-        super().__init__()
-        self.pair = [list(map(float, row)) for row in restitution.pair]
-        self.wall = list(map(float, restitution.wall))
-        self.base = list(map(float, restitution.base))
-
-    def restitution(self, kind, i, j, species_i, species_j, normal_speed, time):
-        if kind == 0:
-            return self.pair[species_i][species_j]
-        return self.wall[species_i] if kind == 1 else self.base[species_i]
+from granular.rules import ConstantRestitution, ViscoelasticRestitution
 
 
 class PyWalton(TangentialLaw):
@@ -83,7 +69,7 @@ CASES = {
         lambda: _paper(_viscoelastic, ConstantTangential(0.6, wall=-0.3, base=0.0), inertia=(0.5, 0.3)),
         40_000),
     "python-normal-and-tangential": (
-        lambda: _paper(PyRestitution, PyWalton(0.1, 0.35), inertia=(0.4, 2 / 3), n1=150, n2=80), 20_000),
+        lambda: _paper(PyConstantRule, PyWalton(0.1, 0.35), inertia=(0.4, 2 / 3), n1=150, n2=80), 20_000),
 }
 
 DIGESTS = {

@@ -16,29 +16,15 @@ import warnings
 
 import numpy as np
 import pytest
+from test_engine_digests import PyConstantRule
 
 import granular
 from granular.rough import ConstantTangential, RoughRule, TangentialLaw, WaltonFriction
-from granular.rules import CollisionRule, ConstantRestitution, ViscoelasticRestitution
+from granular.rules import ConstantRestitution, ViscoelasticRestitution
 
 
 class ThroughRule(RoughRule):
     """RoughRule itself, as a subclass: the loop calls its c_pair / c_boundary."""
-
-
-class PyRestitution(CollisionRule):
-    """Constant coefficients in plain Python."""
-
-    def __init__(self, restitution):
-        super().__init__()
-        self.pair = [list(map(float, row)) for row in restitution.pair]
-        self.wall = list(map(float, restitution.wall))
-        self.base = list(map(float, restitution.base))
-
-    def restitution(self, kind, i, j, species_i, species_j, normal_speed, time):
-        if kind == 0:
-            return self.pair[species_i][species_j]
-        return self.wall[species_i] if kind == 1 else self.base[species_i]
 
 
 class PyRising(TangentialLaw):
@@ -52,7 +38,7 @@ class PyRising(TangentialLaw):
 NORMALS = {
     "constant": lambda r: ConstantRestitution(r.pair, r.wall, r.base),
     "viscoelastic": lambda r: ViscoelasticRestitution(r.pair, r.wall, r.base),
-    "python": PyRestitution,
+    "python": PyConstantRule,
 }
 LAWS = {
     "constant": lambda: ConstantTangential(0.35, wall=-0.2, base=0.6),
