@@ -42,6 +42,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -158,6 +159,7 @@ def _window(law: str, seed: int, args) -> tuple[dict, dict]:
     row.update({"seed": seed, "Ir": ir, "Ir_per_collision": round(ir / c, 1),
                 "Ir_per_event": round(ir / e, 1), "events_per_collision": round(e / c, 4)})
     funcs = {k: v / c for k, v in _functions(window).items()} if args.functions else {}
+    shutil.rmtree(folder, ignore_errors=True)
     return row, funcs
 
 
