@@ -101,18 +101,26 @@ def _half(k):
     return 2.0 ** (0.5 * k - 1.0) * math.gamma(0.5 * (k + 1)) / math.sqrt(math.pi)
 
 
-def _average(p):
-    """{power of s: E[g_z Theta(g_z) p]} over the Gaussian variables."""
+def _arrays(p):
+    keys = list(p)
+    return np.array(keys, dtype=np.int64).reshape(-1, _NV + 1), np.array([p[k] for k in keys], dtype=float)
+
+
+def _average(p, r):
+    """{power of s: E[g_z Theta(g_z) p r]} over the Gaussian variables, from
+    the two factors' monomials pair by pair (the product is never expanded)."""
+    (ep, cp), (er, cr) = _arrays(p), _arrays(r)
+    top = int(ep[:, :_NV].max(initial=0) + er[:, :_NV].max(initial=0)) + 1
+    total = np.outer(cp, cr)
+    for i in range(_NV):
+        table = np.array([_half(k + 1) if i == _GZ else _gauss(k, _VAR[i]) for k in range(top)])
+        total = total * table[ep[:, i][:, None] + er[:, i][None, :]]
+    power = ep[:, _NV][:, None] + er[:, _NV][None, :]
     out = {}
-    for k, v in p.items():
-        x = v * _half(k[_GZ] + 1)
-        for i in range(_NV):
-            if i != _GZ and k[i]:
-                x *= _gauss(k[i], _VAR[i])
-                if x == 0.0:
-                    break
+    for k in np.unique(power):
+        x = float(np.sum(total[power == k]))
         if x != 0.0:
-            out[k[_NV]] = out.get(k[_NV], 0.0) + x
+            out[int(k)] = x
     return out
 
 
@@ -124,13 +132,36 @@ def _sonine1(x2):
     return _add(_mono(None, 1.5), _scale(x2, -1.0))
 
 
-@lru_cache(maxsize=None)
+def _checked(e, beta, q):
+    """(e, beta, q) as floats, or a ValidationError naming the first bad one."""
+    from .errors import ValidationError
+
+    out = []
+    for name, v, ok, allowed in (("e", e, lambda x: 0.0 <= x <= 1.0, "0 <= e <= 1"),
+                                 ("beta", beta, lambda x: -1.0 <= x <= 1.0, "-1 <= beta <= 1"),
+                                 ("q", q, lambda x: 0.0 < x <= 1.0, "0 < q <= 1")):
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise ValidationError(name, v, f"a real number, {allowed}") from None
+        if not ok(x):
+            raise ValidationError(name, v, allowed)
+        out.append(x)
+    return tuple(out)
+
+
 def collisional_moments(e, beta, q=0.4):
     """N[psi] of each psi in MOMENTS and each term in TERMS, as Laurent
     polynomials in s = sqrt(R / q): {(psi, term): {power: coefficient}}.
     N[psi] = sum over terms of (1, a20, a02, a11) times the polynomial at s;
     psi = "1" is the collision frequency (the number of collisions)."""
-    e, beta, q = float(e), float(beta), float(q)
+    return _collisional_moments(*_checked(e, beta, q))
+
+
+@lru_cache(maxsize=64)
+def _collisional_moments(e, beta, q):
+    """N[psi] of each psi in MOMENTS and each term in TERMS, as Laurent
+    polynomials in s = sqrt(R / q), for checked floats."""
     eta = q * (1.0 + beta) / (2.0 * (1.0 + q))
     G = [_mono(k) for k in range(3)]
     g = [_mono(3 + k) for k in range(3)]
@@ -158,7 +189,7 @@ def collisional_moments(e, beta, q=0.4):
     weight = {"M": one, "a20": _add(_sonine2(c2_0), _sonine2(cc2)),
               "a02": _add(_sonine2(w2_0), _sonine2(ww2)),
               "a11": _add(_mul(_sonine1(c2_0), _sonine1(w2_0)), _mul(_sonine1(cc2), _sonine1(ww2)))}
-    return {(psi, t): _average(_mul(change[psi], weight[t])) for psi in MOMENTS for t in TERMS}
+    return {(psi, t): _average(change[psi], weight[t]) for psi in MOMENTS for t in TERMS}
 
 
 def _at(poly, s):
@@ -167,7 +198,7 @@ def _at(poly, s):
 
 def _rates(e, beta, q, R):
     """N[psi] at R as an array (psi, term) over MOMENTS x TERMS."""
-    coll = collisional_moments(e, beta, q)
+    coll = _collisional_moments(e, beta, q)
     s = math.sqrt(R / q)
     return np.array([[_at(coll[(p, t)], s) for t in TERMS] for p in MOMENTS])
 
@@ -226,12 +257,7 @@ def sonine_cooling(e, beta, q=0.4):
     change) and a20 from the translational equation alone."""
     from . import rough
 
-    for name, v, lo, hi in (("e", e, 0.0, 1.0), ("beta", beta, -1.0, 1.0), ("q", q, 0.0, 1.0)):
-        v = float(v)
-        if not (lo <= v <= hi) or (name == "q" and v == 0.0):
-            raise ValueError(f"sonine_cooling: {name} = {v!r}; allowed: "
-                             + ("0 < q <= 1" if name == "q" else f"{lo:g} <= {name} <= {hi:g}"))
-    e, beta, q = float(e), float(beta), float(q)
+    e, beta, q = _checked(e, beta, q)
     i = {p: k for k, p in enumerate(MOMENTS)}
     if beta == -1.0:
         N = _rates(e, beta, q, q)                      # s = 1: the spins do not enter

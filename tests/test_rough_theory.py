@@ -1,4 +1,4 @@
-"""Rough spheres against kinetic theory (granular.cooling, granular.rough).
+"""Rough spheres against kinetic theory (granular.cooling, granular.rough, granular.sonine).
 
 The homogeneous cooling state of rough spheres in a periodic box: the ratio
 R = T_rot / T_tr and both cooling rates per collision against the Maxwellian
@@ -15,10 +15,11 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from granular import cooling, rough
+from granular import cooling, rough, sonine
+from granular.errors import ValidationError
 
 #: the state points of docs/theory.rst's table: (e, beta)
 POINTS = [(0.9, -0.5), (0.9, 0.0), (0.9, 0.5), (0.8, 1.0)]
@@ -51,6 +52,103 @@ def test_limits_of_the_theory():
     assert A == pytest.approx(0.4 / 1.4 ** 2) and B == pytest.approx(A) and C == pytest.approx(A)
     R, gamma = rough.homogeneous_cooling(1.0, 1.0, 0.4)
     assert R == pytest.approx(1.0) and gamma == pytest.approx(0.0, abs=1e-15)
+
+
+def _moment(e, beta, q, R, psi, term):
+    coll = sonine.collisional_moments(e, beta, q)
+    return sum(c * math.sqrt(R / q) ** k for k, c in coll[(psi, term)].items())
+
+
+@settings(deadline=None)  # a new (e, beta, q) builds its moments (~0.06 s)
+@given(e=st.floats(0.0, 1.0), beta=st.floats(-1.0, 1.0), q=st.floats(0.05, 1.0), R=st.floats(0.01, 10.0))
+def test_sonine_moments_reduce_to_the_maxwellian_theory(e, beta, q, R):
+    """At a = 0 the collisional moments per collision are the Maxwellian
+    theory's: N[c^2]/N[1] = 2 (-A + B R), N[w^2]/N[1] = 2 (B / R - C), and the
+    collision frequency is the hard spheres' 1/sqrt(2 pi) (reduced units)."""
+    A, B, C = rough.cooling_coefficients(e, beta, q)
+    nu = _moment(e, beta, q, R, "1", "M")
+    assert nu == pytest.approx(1.0 / math.sqrt(2.0 * math.pi), rel=1e-14)
+    scale = 2.0 * (abs(A) + abs(B) * R + abs(B) / R + abs(C)) + 1e-300
+    assert abs(_moment(e, beta, q, R, "c2", "M") / nu - 2.0 * (-A + B * R)) <= 1e-12 * scale
+    assert abs(_moment(e, beta, q, R, "w2", "M") / nu - 2.0 * (B / R - C)) <= 1e-12 * scale
+
+
+@settings(deadline=None)  # a new (e, beta, q) builds its moments (~0.06 s)
+@given(q=st.floats(0.05, 1.0), R=st.floats(0.01, 10.0))
+def test_sonine_moments_conserve_energy_when_elastic_and_perfectly_rough(q, R):
+    """e = beta = 1 conserves each impact's energy, so for every term of the
+    distribution N[c^2] T_tr + N[w^2] T_rot = 0, i.e. N[c^2] + R N[w^2] = 0."""
+    for term in sonine.TERMS:
+        a, b = _moment(1.0, 1.0, q, R, "c2", term), _moment(1.0, 1.0, q, R, "w2", term)
+        assert abs(a + R * b) <= 1e-12 * (abs(a) + abs(R * b) + 1.0), (term, a, b)
+
+
+@pytest.mark.parametrize("e, beta, q, R", [(0.9, 0.0, 0.4, 0.55), (0.7, 0.5, 0.4, 1.1), (0.8, -0.5, 2 / 3, 0.9)])
+def test_sonine_moments_against_monte_carlo_impacts(e, beta, q, R):
+    """Every collisional moment and term against a Monte Carlo average of the
+    impact in physical units (m = 1, r = 1/2, T_tr = 1, T_rot = R, a random
+    normal, the effective masses of granular.rough), within 5 standard errors."""
+    rng = np.random.default_rng(7)
+    n = 200_000
+    c1, c2, w1, w2 = (rng.normal(scale=math.sqrt(0.5), size=(n, 3)) for _ in range(4))
+    nv = rng.normal(size=(n, 3))
+    nv /= np.linalg.norm(nv, axis=1)[:, None]
+    inertia = q / 4.0
+    v1, v2 = math.sqrt(2.0) * c1, math.sqrt(2.0) * c2
+    sw = math.sqrt(2.0 * R / inertia)
+    o1, o2 = sw * w1, sw * w2
+    u = np.einsum("ij,ij->i", v1 - v2, nv)
+    m_n, m_t = rough.effective_masses(1.0, 1.0, q, q)
+    g = v1 - v2 + np.cross(0.5 * (o1 + o2), nv)
+    g_t = g - np.einsum("ij,ij->i", g, nv)[:, None] * nv
+    J = -m_n * (1.0 + e) * u[:, None] * nv - m_t * (1.0 + beta) * g_t
+    c1p = (v1 + J) / math.sqrt(2.0)
+    w1p = (o1 + 0.5 / inertia * np.cross(nv, J)) / sw
+    sq = lambda x: np.sum(x * x, axis=1)  # noqa: E731
+    C0, W0, C1, W1 = sq(c1), sq(w1), sq(c1p), sq(w1p)
+    change = {"1": np.ones(n), "c2": C1 - C0, "w2": W1 - W0, "c4": C1 ** 2 - C0 ** 2, "w4": W1 ** 2 - W0 ** 2,
+              "c2w2": C1 * W1 - C0 * W0}
+    s2 = lambda x: 0.5 * x * x - 2.5 * x + 15.0 / 8.0  # noqa: E731
+    s1 = lambda x: 1.5 - x  # noqa: E731
+    C2, W2 = sq(c2), sq(w2)
+    weight = {"M": np.ones(n), "a20": s2(C0) + s2(C2), "a02": s2(W0) + s2(W2),
+              "a11": s1(C0) * s1(W0) + s1(C2) * s1(W2)}
+    rate = np.maximum(u / math.sqrt(2.0), 0.0)
+    for psi in sonine.MOMENTS:
+        for term in sonine.TERMS:
+            x = rate * weight[term] * change[psi]
+            mc, se = float(np.mean(x)), float(np.std(x)) / math.sqrt(n)
+            want = _moment(e, beta, q, R, psi, term)
+            assert abs(mc - want) <= 5.0 * se + 1e-12, (psi, term, mc, want, se)
+
+
+@settings(deadline=None)  # a new (e, beta, q) builds its moments (~0.06 s)
+@given(e=st.floats(0.0, 1.0))
+def test_sonine_smooth_limit_is_van_noije_and_ernst(e):
+    """beta = -1: the cumulant a20 is smooth spheres' a2 (van Noije & Ernst
+    1998, linear scheme), the collision frequency 1 - a2/16 times the
+    Maxwellian one, R = 0."""
+    st_ = sonine.sonine_cooling(e, -1.0)
+    a2 = sonine.smooth_a2(e)
+    assert st_.R == 0.0 and st_.a02 == 0.0 and st_.a11 == 0.0
+    assert abs(st_.a20 - a2) <= 1e-12 * (1.0 + abs(a2))
+    assert abs(st_.frequency - (1.0 - a2 / 16.0)) <= 1e-12
+
+
+def test_sonine_limits_and_errors():
+    """Elastic perfectly rough spheres: equipartition, Maxwellian, no cooling;
+    a stationary balance at the Sonine R; bad input names the field."""
+    st_ = sonine.sonine_cooling(1.0, 1.0, 0.4)
+    assert st_.R == pytest.approx(1.0, abs=1e-12) and st_.gamma == pytest.approx(0.0, abs=1e-12)
+    assert max(abs(st_.a20), abs(st_.a02), abs(st_.a11)) < 1e-12
+    for e, beta in POINTS:
+        st_ = sonine.sonine_cooling(e, beta)
+        balance, a, _ = sonine._balance(e, beta, 0.4, st_.R)
+        assert abs(balance) < 1e-12 and np.allclose(a, (st_.a20, st_.a02, st_.a11), rtol=1e-9, atol=1e-12)
+    for kw, field in (({"e": 1.2}, "e"), ({"beta": -1.5}, "beta"), ({"q": 0.0}, "q"), ({"q": "x"}, "q")):
+        args = {"e": 0.9, "beta": 0.0, "q": 0.4, **kw}
+        with pytest.raises(ValidationError, match=f"^{field} = "):
+            sonine.sonine_cooling(**args)
 
 
 @pytest.mark.parametrize("e, beta", POINTS)
