@@ -103,6 +103,7 @@ API_MODULES = [
     "granular.rules",
     "granular.rough",
     "granular.cooling",
+    "granular.sonine",
     "granular.observables",
     "granular.grid_fit",
     "granular.results",

@@ -216,11 +216,30 @@ def _cumulants(N):
 
 
 def _balance(e, beta, q, R):
-    """N[c^2] - N[w^2] at R with the cumulants that R implies, and the cumulants."""
+    """N[c^2] - N[w^2] at R with the cumulants that R implies, the cumulants,
+    and N at them; a balance of nan where the cumulants' equations are
+    singular."""
     N = _rates(e, beta, q, R)
-    a = _cumulants(N)
+    try:
+        a = _cumulants(N)
+    except np.linalg.LinAlgError:
+        return float("nan"), np.full(3, np.nan), np.full(len(MOMENTS), np.nan)
     x = np.concatenate(([1.0], a))
     return float((N[1] - N[2]) @ x), a, N @ x
+
+
+def _root(f, a, b, fa):
+    """Bisection of f on [a, b] (f(a) = fa, f(b) of the other sign) to rounding."""
+    for _ in range(200):
+        m = 0.5 * (a + b)
+        if m in (a, b):
+            break
+        fm = f(m)
+        if fa * fm <= 0.0:
+            b = m
+        else:
+            a, fa = m, fm
+    return 0.5 * (a + b)
 
 
 def smooth_a2(e):
@@ -269,25 +288,19 @@ def sonine_cooling(e, beta, q=0.4):
     R0 = rough.homogeneous_cooling(e, beta, q)[0]
     f = lambda R: _balance(e, beta, q, R)[0]  # noqa: E731
     lo, hi = 0.5 * R0, 2.0 * R0
-    grid = np.geomspace(lo, hi, 41)
+    grid = np.geomspace(lo, hi, 81)
     vals = [f(R) for R in grid]
-    roots = [k for k in range(40) if vals[k] == 0.0 or vals[k] * vals[k + 1] < 0.0]
+    roots = []
+    for k in range(len(grid) - 1):                     # sign changes; a pole (the cumulants'
+        if np.isfinite(vals[k]) and np.isfinite(vals[k + 1]) and vals[k] * vals[k + 1] <= 0.0:
+            R = grid[k] if vals[k] == 0.0 else _root(f, grid[k], grid[k + 1], vals[k])
+            _, _, N = _balance(e, beta, q, R)          # equations singular) is no root
+            if abs(N[1] - N[2]) <= 1e-9 * (abs(N[1]) + abs(N[2])):
+                roots.append(R)
     if not roots:
         raise ArithmeticError(f"sonine_cooling(e={e}, beta={beta}, q={q}): no root of the balance in "
-                              f"[{lo:.4g}, {hi:.4g}]")
-    k = min(roots, key=lambda k: abs(grid[k] - R0))
-    a, b = grid[k], grid[k + 1]
-    fa = vals[k]
-    for _ in range(200):                               # bisection to rounding
-        m = 0.5 * (a + b)
-        if m in (a, b):
-            break
-        fm = f(m)
-        if fa * fm <= 0.0:
-            b = m
-        else:
-            a, fa = m, fm
-    R = 0.5 * (a + b)
+                              f"[{lo:.4g}, {hi:.4g}] (the linear scheme fails here)")
+    R = min(roots, key=lambda R: abs(R - R0))
     _, cum, N = _balance(e, beta, q, R)
     gamma = -2.0 / 3.0 * N[i["c2"]] / N[i["1"]]
     freq = N[i["1"]] / _rates(e, beta, q, R)[i["1"], 0]

@@ -1,14 +1,16 @@
 """Rough spheres against kinetic theory (granular.cooling, granular.rough, granular.sonine).
 
 The homogeneous cooling state of rough spheres in a periodic box: the ratio
-R = T_rot / T_tr and both cooling rates per collision against the Maxwellian
-theory of Huthmann & Zippelius (1997) and Luding et al. (1998), measured in
-the engine and, as the reference that separates the theory's own
+R = T_rot / T_tr, both cooling rates per collision and the fourth cumulants
+against the Maxwellian theory of Huthmann & Zippelius (1997) and Luding et
+al. (1998) and the first Sonine approximation (granular.sonine), measured in
+the engine and, as the reference that separates a theory's own
 approximation from the engine, on the Boltzmann equation (DSMC).  The
-tolerances are those docs/theory.rst's table justifies: the Maxwellian
-approximation's R is itself 2-5 % above the Boltzmann equation's at
-beta <= 0 (the HCS is not Maxwellian there), within 2 % elsewhere; the cooling
-rates are within 2 % everywhere.
+Maxwellian R is itself 3.6-4.2 % above the Sonine one (and the Boltzmann
+equation's) at beta = 0 and -0.5; the Sonine theory's checks (its
+Maxwellian limit, energy balance, Monte Carlo impacts, the smooth limit)
+test the computation of its collisional moments, the short runs the
+engine and the DSMC against it (docs/theory.rst has the long runs' table).
 """
 
 import math
@@ -23,9 +25,6 @@ from granular.errors import ValidationError
 
 #: the state points of docs/theory.rst's table: (e, beta)
 POINTS = [(0.9, -0.5), (0.9, 0.0), (0.9, 0.5), (0.8, 1.0)]
-#: the Maxwellian R's error at each point, as measured on the Boltzmann
-#: equation (DSMC, 2e5 particles; docs/theory.rst), plus a margin for noise
-R_TOLERANCE = {(0.9, -0.5): 0.05, (0.9, 0.0): 0.065, (0.9, 0.5): 0.03, (0.8, 1.0): 0.02}
 
 
 @given(e=st.floats(0.0, 1.0), beta=st.floats(-1.0, 1.0), q=st.floats(0.05, 1.0),
@@ -170,27 +169,36 @@ def test_predicted_temperatures_solve_the_equations(e, beta):
 
 
 @pytest.mark.parametrize("e, beta", POINTS)
-def test_boltzmann_equation_against_the_theory(e, beta):
-    """DSMC of the Boltzmann equation from the HCS's Maxwellian: both cooling
-    rates within 2.5 % of the theory's, R within its measured approximation
-    error (R_TOLERANCE)."""
-    m = cooling.boltzmann_cooling(e, beta, n=25_000, collisions=30.0, start=5.0, samples=30, seed=3)
-    d = m.deviations()
-    assert abs(d["gamma_tr"]) < 0.025 and abs(d["gamma_rot"]) < 0.025, d
-    assert abs(d["R"]) < R_TOLERANCE[(e, beta)], d
+def test_boltzmann_equation_against_the_sonine_theory(e, beta):
+    """DSMC of the Boltzmann equation (2e4 particles, rounds of 0.005
+    collisions per particle): R and both cooling rates within 2 % of the
+    first Sonine approximation's; where the Maxwellian R misses by 3.6-4.2 %
+    (beta = -0.5, 0) the DSMC's R is nearer the Sonine one."""
+    m = cooling.boltzmann_cooling(e, beta, n=20_000, collisions=40.0, start=15.0, samples=40, seed=3, step=0.005)
+    d, dm = m.deviations("sonine"), m.deviations("maxwell")
+    assert abs(d["gamma_tr"]) < 0.02 and abs(d["gamma_rot"]) < 0.02, d
+    assert abs(d["R"]) < 0.02, d
+    if beta <= 0.0:
+        assert abs(d["R"]) < abs(dm["R"]), (d, dm)
 
 
 @pytest.mark.parametrize("e, beta", POINTS)
 def test_engine_homogeneous_cooling_state(e, beta):
     """The engine's cooling rough gas (4000 spheres, packing 0.02, Enskog
-    chi = 1.052) against the theory: both cooling rates per collision within
-    2 %, R within the Maxwellian approximation's own error, and its collision
-    frequency within 2 % of Enskog's."""
-    m = cooling.measure_cooling(e, beta, n=4000, packing=0.02, collisions=30.0, start=5.0, samples=40, seed=1)
-    d = m.deviations()
+    chi = 1.052; two seeds averaged) against the first Sonine approximation:
+    both cooling rates per collision within 2 %, R within 2.5 % (a seed's R
+    scatters by about 1.5 % over this window), the collision frequency
+    within 2 % of Enskog's times 1 - a20/16; at beta <= 0 R nearer the Sonine
+    value than the Maxwellian."""
+    runs = [cooling.measure_cooling(e, beta, n=4000, packing=0.02, collisions=40.0, start=10.0, samples=40,
+                                    seed=s) for s in (1, 2)]
+    d = {k: np.mean([r.deviations("sonine")[k] for r in runs]) for k in ("R", "gamma_tr", "gamma_rot", "enskog")}
+    dm = np.mean([r.deviations("maxwell")["R"] for r in runs])
     assert abs(d["gamma_tr"]) < 0.02 and abs(d["gamma_rot"]) < 0.02, d
-    assert abs(d["R"]) < R_TOLERANCE[(e, beta)], d
+    assert abs(d["R"]) < 0.025, d
     assert abs(d["enskog"]) < 0.02, d
+    if beta <= 0.0:
+        assert abs(d["R"]) < abs(dm), (d, dm)
 
 
 def test_elastic_perfectly_rough_gas_relaxes_to_equipartition():
