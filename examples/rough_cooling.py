@@ -26,9 +26,12 @@ POINTS = ((0.9, -0.5), (0.9, 0.0), (0.9, 0.5), (0.8, 1.0), (0.8, -0.5), (0.7, 0.
 
 
 def _cell(values, scale=100.0, fmt="+.2f"):
+    """mean ± standard error of the mean over the seeds (— without runs)."""
     v = scale * np.asarray(values, dtype=float)
+    if not len(v):
+        return "—"
     out = format(v.mean(), fmt)
-    return out + (f" ± {v.std(ddof=1) / np.sqrt(len(v)):.2f}" if len(v) > 1 else "")
+    return out + (f" ± {v.std(ddof=1) / np.sqrt(len(v)):{fmt[1:]}}" if len(v) > 1 else "")
 
 
 def main(argv=None):
@@ -36,7 +39,7 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=4000, help="spheres in the engine")
     ap.add_argument("--seeds", type=int, default=8, help="engine seeds")
     ap.add_argument("--dsmc", type=int, default=100_000, help="particles of the DSMC")
-    ap.add_argument("--dsmc-seeds", type=int, default=3)
+    ap.add_argument("--dsmc-seeds", type=int, default=3, help="DSMC seeds (0: no DSMC)")
     ap.add_argument("--collisions", type=float, default=60.0, help="collisions per particle of a run")
     ap.add_argument("--start", type=float, default=20.0, help="collisions per particle before the fits")
     ap.add_argument("--step", type=float, default=0.0025, help="DSMC collisions per particle per round")

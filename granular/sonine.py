@@ -295,7 +295,7 @@ def sonine_cooling(e, beta, q=0.4):
         if np.isfinite(vals[k]) and np.isfinite(vals[k + 1]) and vals[k] * vals[k + 1] <= 0.0:
             R = grid[k] if vals[k] == 0.0 else _root(f, grid[k], grid[k + 1], vals[k])
             _, _, N = _balance(e, beta, q, R)          # equations singular) is no root
-            if abs(N[1] - N[2]) <= 1e-9 * (abs(N[1]) + abs(N[2])):
+            if abs(N[1] - N[2]) <= 1e-9 * (abs(N[1]) + abs(N[2]) + abs(N[0])):   # N[0]: the frequency
                 roots.append(R)
     if not roots:
         raise ArithmeticError(f"sonine_cooling(e={e}, beta={beta}, q={q}): no root of the balance in "

@@ -231,7 +231,8 @@ def test_elastic_perfectly_rough_gas_relaxes_to_equipartition():
 
 
 def test_rough_cooling_example_small(tmp_path):
-    """examples/rough_cooling.py in its CI size prints the table's four rows."""
+    """examples/rough_cooling.py in its CI size prints its four tables (values,
+    deviations from both theories, cumulants), a row per state point."""
     import os
     import subprocess
     import sys
@@ -243,4 +244,5 @@ def test_rough_cooling_example_small(tmp_path):
                        env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     rows = [line for line in r.stdout.splitlines() if line.startswith("| 0.")]
-    assert len(rows) == 4, r.stdout
+    assert len(rows) == 4 * 6, r.stdout
+    assert all("nan" not in line for line in rows), r.stdout
