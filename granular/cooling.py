@@ -185,8 +185,9 @@ def measure_cooling(e, beta, q=0.4, n=4000, packing=0.02, collisions=30.0, start
                     R0=None):
     """Cool :func:`rough_gas_scene` in the engine for ``collisions`` per
     particle, sampling ``samples`` times, from Maxwellian spins at T_rot = R0
-    T_tr (None: the homogeneous cooling state's R, so the fits need not wait
-    for it to settle); fit the window tau >= ``start``.  The collision
+    T_tr (None: the Maxwellian theory's R; the true state's R, a few percent
+    off at beta <= 0, settles within the first collisions, slowly at small
+    roughness); fit the window tau >= ``start``.  The collision
     frequency is compared with the Enskog frequency at each sample's T_tr."""
     from .simulation import Simulation
 
