@@ -6,8 +6,8 @@ against the Maxwellian theory of Huthmann & Zippelius (1997) and Luding et
 al. (1998) and the first Sonine approximation (granular.sonine), measured in
 the engine and, as the reference that separates a theory's own
 approximation from the engine, on the Boltzmann equation (DSMC).  The
-Maxwellian R is itself 3.6-4.2 % above the Sonine one (and the Boltzmann
-equation's) at beta = 0 and -0.5; the Sonine theory's checks (its
+Maxwellian R is itself about 5 % above the Boltzmann equation's (the
+Sonine R within 1.4 %) at beta = 0 and -0.5; the Sonine theory's checks (its
 Maxwellian limit, energy balance, Monte Carlo impacts, the smooth limit)
 test the computation of its collisional moments, the short runs the
 engine and the DSMC against it (docs/theory.rst has the long runs' table).
@@ -171,13 +171,15 @@ def test_predicted_temperatures_solve_the_equations(e, beta):
 @pytest.mark.parametrize("e, beta", POINTS)
 def test_boltzmann_equation_against_the_sonine_theory(e, beta):
     """DSMC of the Boltzmann equation (2e4 particles, rounds of 0.005
-    collisions per particle): R and both cooling rates within 2 % of the
-    first Sonine approximation's; where the Maxwellian R misses by 3.6-4.2 %
-    (beta = -0.5, 0) the DSMC's R is nearer the Sonine one."""
+    collisions per particle): both cooling rates within 2 % of the first
+    Sonine approximation's, R within 2.5 % (the theory's own error, up to
+    1.4 % in the long runs, plus this run's noise, about 0.7 %); where the
+    Maxwellian R misses by about 5 % (beta = -0.5, 0) the DSMC's R is nearer
+    the Sonine one."""
     m = cooling.boltzmann_cooling(e, beta, n=20_000, collisions=40.0, start=15.0, samples=40, seed=3, step=0.005)
     d, dm = m.deviations("sonine"), m.deviations("maxwell")
     assert abs(d["gamma_tr"]) < 0.02 and abs(d["gamma_rot"]) < 0.02, d
-    assert abs(d["R"]) < 0.02, d
+    assert abs(d["R"]) < 0.025, d
     if beta <= 0.0:
         assert abs(d["R"]) < abs(dm["R"]), (d, dm)
 
