@@ -5,7 +5,7 @@
 # Dilute scenes divide space in cells no smaller than the largest diameter:
 # a prediction scans the 27 cells around a particle after a collision and
 # only the 9 newly adjacent ones after a crossing (docs/theory.rst).
-from libc.math cimport floor, INFINITY
+from libc.math cimport floor, fmax, INFINITY
 from libc.stdint cimport uint64_t
 
 from granular_ext._kinematics cimport first_contact
@@ -253,6 +253,63 @@ cdef inline void walk_around(CellGrid* g, CellWalk* cw, int i, Layout mode) noex
     cdef CellRec* r = cell_record(g, i)
     walk_start(g, cw, axis_neighbours(g, 0, r.cc[0], 0), axis_neighbours(g, 1, r.cc[1], 0),
                axis_neighbours(g, 2, r.cc[2], 0), mode)
+
+
+cdef inline void walk_near(CellGrid* g, CellWalk* cw, int i, const double* x, double reach,
+                           Layout mode) noexcept:
+    """Start a walk over those of the 27 cells around i's cell that come
+    within ``reach`` of the point x (relative to the grid's lower corner; i's
+    list centre).  A cell's members lie in it (clamped ones beyond the grid's
+    outer faces, farther still), so a cell whose nearest point is farther
+    holds no member within reach; the walk visits the others' members in the
+    order of walk_around's, less the skipped cells' (one member of each cell
+    a round).  ``reach`` must allow for the rounding of the centres."""
+    cdef CellRec* r = cell_record(g, i)
+    cdef AxisList* A[3]
+    cdef double D[3][3]     # per axis, each listed cell's squared distance from x along it
+    cdef int k, u, w, z, j, c, d, cz = 0, cy = 0
+    cdef double lo, s, dzy, reach2 = reach * reach
+    cdef Py_ssize_t n = 0, base_z
+    cdef int* row
+    cdef int* head = g.head
+    for k in range(3):
+        c = r.cc[k]
+        A[k] = axis_neighbours(g, k, c, 0)
+        # the listed coordinates are c - 1 (where it exists: a periodic axis
+        # or c > 0), c, c + 1, in that order
+        d = -1 if (g.periodic[k] or c > 0) else 0
+        lo = c * g.size[k]
+        for u in range(A[k].n):
+            if d + u < 0:
+                s = x[k] - lo
+            elif d + u > 0:
+                s = (lo + g.size[k]) - x[k]
+            else:
+                s = 0.0
+            s = fmax(s, 0.0)
+            D[k][u] = s * s
+    for z in range(A[2].n):
+        base_z = A[2].off[z]
+        if Layout is Periodic:
+            cz = A[2].code[z]
+        for w in range(A[1].n):
+            dzy = D[2][z] + D[1][w]
+            if dzy > reach2:
+                continue
+            row = head + base_z + A[1].off[w]
+            if Layout is Periodic:
+                cy = cz + A[1].code[w]
+            for u in range(A[0].n):
+                if dzy + D[0][u] > reach2:
+                    continue
+                j = row[A[0].off[u]]
+                cw.C[n] = j
+                if Layout is Periodic:
+                    cw.CE[n] = cy + A[0].code[u]
+                n += (j >= 0)
+    cw.nact = <int>n
+    cw.q = 0
+    cw.k2 = 0
 
 
 cdef inline int walk_next(CellGrid* g, CellWalk* cw, int* code, Layout mode) noexcept:

@@ -48,11 +48,11 @@ from granular_ext._calendar cimport (CalendarNode, Calendar, calendar_set, calen
 from granular_ext._cells cimport (CellGrid, CellRec, CellLink, AxisList, CellWalk, cell_record,
                                   axis_crossings, cell_index, hash_layer, axis_neighbours, occupancy_mask27,
                                   occupancy_mask9, cell_link, cell_unlink, cell_insert, walk_start,
-                                  walk_around, walk_next, walk_bits, axis_update, crossing_from_axes,
-                                  predict_crossing)
+                                  walk_around, walk_near, walk_next, walk_bits, axis_update,
+                                  crossing_from_axes, predict_crossing)
 from granular_ext._neighbours cimport (Centre, NeighbourLists, list_row, prefetch_row,
                                        prefetch_listed, remove_entry, set_centre, set_centre_record,
-                                       predict_escape)
+                                       predict_escape, walk_reach)
 from granular_ext._pairs cimport PairSearch, fold_candidates
 from granular_ext._impacts cimport (C_PART, speed2, is_slow, pair_normal, normal_approach,
                                     pair_impulse, boundary_reflect, base_stabiliser,
@@ -320,6 +320,7 @@ cdef class Engine:
         for i in range(RING_SIZE):
             self.ring[i] = -1
         self.lists.shell = shell
+        self.lists.r_max = 0.0
         self.use_nl = shell > 0.0
         self.prefetch_next = self.N >= (PREFETCH_MIN_N_LISTS if self.use_nl else PREFETCH_MIN_N_CELLS)
         self.prefetch_listed_on = self.use_nl and self.N >= PREFETCH_MIN_N_CANDIDATES
@@ -1062,16 +1063,22 @@ cdef class Engine:
         self.lists.rows[i * self.lists.row_words] = n + 1
 
     cdef void _build_list(self, int i, bint only_higher) noexcept:
-        """Find the partners of i's list centre in the 27 cells around it and
-        enter the pair in both lists (at start-up only pairs j > i)."""
-        cdef int j, code
+        """Find the partners of i's list centre in the cells around it within
+        the lists' reach and enter the pair in both lists (at start-up only
+        pairs j > i)."""
+        cdef int j, code, k
         cdef Centre* ci = &self.lists.centres[i]
         cdef Centre* cj
         cdef double dx, dy, dz, reach, ri = ci.r
+        cdef double x[3]
+        cdef double extent[3]
         cdef CellWalk cw
         cdef Periodic codes     # (the tables' codes: CENTRE throughout in a closed container)
         codes.unused = 0
-        walk_around(&self.grid, &cw, i, codes)
+        for k in range(3):
+            x[k] = ci.x[k]
+            extent[k] = self.grid.span[k] * self.grid.size[k]
+        walk_near(&self.grid, &cw, i, x, walk_reach(&self.lists, ci, extent), codes)
         while True:
             j = walk_next(&self.grid, &cw, &code, codes)
             if j < 0:

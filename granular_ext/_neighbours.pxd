@@ -22,6 +22,7 @@ cdef struct NeighbourLists:
     int capacity
     Centre* centres     # per particle: list centre and radius, for the rebuilds' walks
     double shell
+    float r_max         # the largest radius a Centre has held (the rebuilds' walks' reach)
 
 
 cdef inline int* list_row(NeighbourLists* nl, int i) noexcept:
@@ -76,6 +77,17 @@ cdef inline void set_centre_record(NeighbourLists* nl, const Ev* e, int i, doubl
     if <double>r < radius:
         r = nextafterf(r, INFINITY)
     nl.centres[i].r = r
+    if r > nl.r_max:
+        nl.r_max = r
+
+
+cdef inline double walk_reach(const NeighbourLists* nl, const Centre* c, const double* extent) noexcept:
+    """How far from c's centre a rebuild's walk must look: its radius, the
+    largest radius and the shell, plus 1e-6 of the grid's largest extent
+    (the single-precision centres are within 6e-8 of it of the positions
+    that placed their particles in cells)."""
+    return (<double>c.r + <double>nl.r_max + nl.shell
+            + 1e-6 * fmax(extent[0], fmax(extent[1], extent[2])))
 
 
 cdef inline void predict_escape(NeighbourLists* nl, const Particle* q, Ev* e, const double* lo,
