@@ -8,14 +8,19 @@ the full 27-cell walk, in the scenes tests/test_engine_digests.py does not
 hold: closed (no image shifts) and binary (two radius classes) boxes without
 gravity, with lists and with cells, and a periodic binary box with lists.
 The lists' completeness is checked against all pairs, in closed and periodic
-boxes, with hypothesis.
+boxes, with hypothesis; the first pass's C (the SSE2 lanes and the scalar
+loop of other machines) compiled both ways gives the same bits.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
+import os
 import platform
+import shutil
+import subprocess
+import sysconfig
 
 import numpy as np
 import pytest
@@ -109,3 +114,84 @@ def test_lists_hold_every_pair_in_reach(periodic, seed, eta, events):
     missing = [(int(i), int(j)) for i, j in need if (int(i), int(j)) not in listed]
     assert missing == []
     assert all((j, i) in listed for i, j in listed)
+
+
+_HARNESS = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <math.h>
+typedef struct { double p[3], v[3], t; uint32_t c; uint16_t rc, sp; } Rec;  /* Particle's layout */
+static double urand(void) { return rand() / (double)RAND_MAX; }
+int main(void) {
+    enum { N = 200 };
+    static Rec P[N];
+    double rtab[3] = {0.5, 0.35, 0.61}, shift[81];
+    int s, trial;
+    for (s = 0; s < 27; s++) {
+        shift[3 * s] = (s % 3 - 1) * 7.3;
+        shift[3 * s + 1] = ((s / 3) % 3 - 1) * 7.3;
+        shift[3 * s + 2] = (s / 9 - 1) * 7.3;
+    }
+    srand(7);
+    for (trial = 0; trial < 3000; trial++) {
+        int i, k, m = 1 + rand() % 64, L[64];
+        double B[64], C[64], ap[3], av[3], T, H2;
+        uint64_t bits;
+        for (i = 0; i < N; i++) {
+            for (k = 0; k < 3; k++) { P[i].p[k] = 7.3 * urand(); P[i].v[k] = urand() - 0.5; }
+            P[i].t = urand();
+            P[i].rc = rand() % 3;
+            if (rand() % 50 == 0) P[i].v[0] = P[i].v[1] = P[i].v[2] = 0.0;
+        }
+        for (k = 0; k < m; k++) L[k] = ((rand() % N) << 5) | (rand() % 27);
+        for (k = 0; k < 3; k++) { ap[k] = 7.3 * urand(); av[k] = urand() - 0.5; }
+        T = 1.0 + urand();
+        H2 = (rand() % 4 == 0) ? -INFINITY : -2.0 * urand();
+        bits = granular_pair_terms((const char*)P, L, m, (trial & 1) ? shift : NULL, rtab, T, ap, av,
+                                   rtab[trial % 3], H2, B, C);
+        printf("%d %016llx", m, (unsigned long long)bits);
+        for (k = 0; k < m; k++) {
+            uint64_t x, y;
+            memcpy(&x, B + k, 8);
+            memcpy(&y, C + k, 8);
+            printf(" %016llx %016llx", (unsigned long long)x, (unsigned long long)y);
+        }
+        printf("\n");
+    }
+    return 0;
+}
+"""
+
+
+def _pair_terms_c() -> str:
+    """The verbatim C of granular_ext/_pairs.pxd (its first pass)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    text = open(os.path.join(root, "granular_ext", "_pairs.pxd")).read()
+    start = text.index('    """\n    #include <stdint.h>') + len('    """\n')
+    end = text.index('    """\n    uint64_t pair_terms')
+    return "\n".join(line[4:] for line in text[start:end].split("\n"))
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="the SSE2 lanes are x86-64's")
+def test_first_pass_lanes_and_scalar_loop_give_the_same_bits(tmp_path):
+    """B, C and the kept bits of random blocks (odd and even sizes, with and
+    without image shifts, three radius classes, an infinite horizon, resting
+    candidates) from the SSE2 build and from the scalar loop other machines
+    compile (-U__SSE2__), with setup.py's floating-point flags."""
+    cc = (sysconfig.get_config_var("CC") or "cc").split()
+    if shutil.which(cc[0]) is None:
+        pytest.skip("no C compiler")
+    src = tmp_path / "pair_terms.c"
+    src.write_text(_pair_terms_c() + _HARNESS)
+    out = []
+    for extra in ([], ["-U__SSE2__"]):
+        exe = tmp_path / ("scalar" if extra else "sse2")
+        subprocess.run([*cc, "-O3", "-ffp-contract=off", "-fno-math-errno", "-fwrapv", *extra, str(src),
+                        "-o", str(exe), "-lm"], check=True, capture_output=True)
+        out.append(subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout)
+    rows = out[0].splitlines()
+    assert len(rows) == 3000
+    kept = sum(bin(int(r.split()[1], 16)).count("1") for r in rows)
+    assert 0 < kept < sum(int(r.split()[0]) for r in rows)      # (some kept, some not)
+    assert out[0] == out[1]
