@@ -120,8 +120,18 @@ def _peer(cmd: str, sph: str, warm: float, per: float) -> dict:
     return rows[-1]
 
 
+def _shell(args) -> None:
+    """``--shell``: the neighbour lists' shell in diameters (Simulation.SHELL)."""
+    if args.shell is not None:
+        from granular.simulation import Simulation
+
+        Simulation.SHELL = args.shell
+
+
 def cmd_time(args) -> None:
     from granular.simulation import Simulation
+
+    _shell(args)
 
     for eta in args.eta:
         for n in args.n:
@@ -195,6 +205,7 @@ def cmd_window(args) -> None:
     from granular.simulation import Simulation
 
     cg = _shim()
+    _shell(args)
     (eta,), (n,) = args.eta, args.n
     sc, _, _ = _scene(args, n, eta)
     sim = Simulation(sc)
@@ -231,6 +242,8 @@ def cmd_callgrind(args) -> None:
                     "--events", str(args.events), "--cg-warm", str(args.cg_warm)]
             if args.cache:
                 argv += ["--cache", args.cache]
+            if args.shell is not None:
+                argv += ["--shell", str(args.shell)]
             ll = [f"--LL={args.ll}"] if args.ll else []
             ll += ["--branch-sim=yes"] if args.branch_sim else []
             r = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", "--cache-sim=yes", *ll,
@@ -270,6 +283,8 @@ def main(argv=None) -> int:
     p.add_argument("--cg-warm", type=int, default=100_000, help="events warming the simulated caches")
     p.add_argument("--branch-sim", action="store_true", help="callgrind: count mispredicted branches too")
     p.add_argument("--cache", default=None, help="folder of the melted boxes")
+    p.add_argument("--shell", type=float, default=None,
+                   help="the neighbour lists' shell in diameters (default: Simulation.SHELL, 0.7)")
     a = p.parse_args(argv)
     if a.scene == "bed":
         a.eta = [0.0]
