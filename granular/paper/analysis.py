@@ -12,7 +12,8 @@ import numpy as np
 
 __all__ = ["UJ", "MM", "K_SIGMA", "as_float", "gt", "pm", "combined_se", "finite", "temperature", "energy_change",
            "monolayer_cover", "mean_height", "height_quantile", "roll_centre", "axis_wall_vz",
-           "base_balance", "tz_profile_minimum", "equal_count_profile", "tz_minimum", "count_maxima", "eq9_vs_tz"]
+           "base_balance", "tz_profile_minimum", "equal_count_groups", "group_profile", "equal_count_profile",
+           "tz_minimum", "count_maxima", "eq9_vs_tz"]
 
 UJ = 1e6
 MM = 1e3
@@ -207,6 +208,46 @@ def tz_profile_minimum(res, a, min_count=400.0):
                     f"{'' if above else ' (rise < 2 SE)'}"}
 
 
+def equal_count_groups(res, a, groups=40):
+    """The grid's z layers (index arrays) of ``groups`` groups of about equal
+    particle counts of species a (layers with z > 0, samples and a T_z)."""
+    z = res.grid.z_centres
+    T = np.asarray(res.mean("T_z")[a, 2], dtype=float)
+    n = np.nan_to_num(np.asarray(res.mean("n_z")[a], dtype=float))
+    idx = np.nonzero((z > 0) & np.isfinite(T) & (n > 0))[0]
+    total = n[idx].sum()
+    if total <= 0:
+        return []
+    edges = np.searchsorted(np.cumsum(n[idx]) / total, np.arange(1, groups) / groups, side="left") + 1
+    return [idx[sel] for sel in np.split(np.arange(len(idx)), np.unique(edges)) if len(sel)]
+
+
+def group_profile(res, a, layers, component=2, se_scale=1.0):
+    """T (component ``component``) of species a in the groups of ``layers``
+    (:func:`equal_count_groups`, on ``res``'s grid or one sharing its bottom
+    and layer width): (z, T, se, share), the count-weighted mean height, T,
+    its standard error (layers treated as independent; times ``se_scale``)
+    and the group's share of the samples; NaN where ``res`` has none."""
+    z = res.grid.z_centres
+    T = np.asarray(res.mean("T_z")[a, component], dtype=float)
+    E = np.nan_to_num(np.asarray(res.stderr("T_z")[a, component], dtype=float)) * se_scale
+    n = np.nan_to_num(np.asarray(res.mean("n_z")[a], dtype=float))
+    ok = (z > 0) & np.isfinite(T) & (n > 0)
+    total = n[ok].sum()
+    out = []
+    for sel in layers:
+        sel = sel[sel < len(z)]
+        sel = sel[ok[sel]]
+        W = n[sel].sum()
+        if W <= 0:
+            out.append((np.nan,) * 4)
+            continue
+        w = n[sel]
+        out.append(((w * z[sel]).sum() / W, (w * T[sel]).sum() / W, math.sqrt((w ** 2 * E[sel] ** 2).sum()) / W,
+                    W / total))
+    return tuple(np.array(c, dtype=float) for c in zip(*out)) if out else (np.array([]),) * 4
+
+
 def equal_count_profile(res, a, groups=40, component=2, se_scale=1.0):
     """T (component ``component``) of species a against height in layers merged
     into ``groups`` groups of about equal particle counts (z > 0): fine where
@@ -214,64 +255,54 @@ def equal_count_profile(res, a, groups=40, component=2, se_scale=1.0):
     count-weighted mean height, T (count-weighted over the group's layers), its
     standard error (layers treated as independent) and the group's share of the
     particle samples on the grid; ``se_scale`` multiplies the standard errors)."""
-    g = res.grid
-    z = g.z_centres
-    T = np.asarray(res.mean("T_z")[a, component], dtype=float)
-    E = np.nan_to_num(np.asarray(res.stderr("T_z")[a, component], dtype=float)) * se_scale
-    n = np.nan_to_num(np.asarray(res.mean("n_z")[a], dtype=float))
-    ok = (z > 0) & np.isfinite(T) & (n > 0)
-    z, T, E, n = z[ok], T[ok], E[ok], n[ok]
-    total = n.sum()
-    if total <= 0:
-        return (np.array([]),) * 4
-    edges = np.searchsorted(np.cumsum(n) / total, np.arange(1, groups) / groups, side="left") + 1
-    out = []
-    for sel in np.split(np.arange(len(z)), np.unique(edges)):
-        if not len(sel):
-            continue
-        w = n[sel]
-        W = w.sum()
-        out.append(((w * z[sel]).sum() / W, (w * T[sel]).sum() / W, math.sqrt((w ** 2 * E[sel] ** 2).sum()) / W,
-                    W / total))
-    return tuple(np.array(c) for c in zip(*out))
+    return group_profile(res, a, equal_count_groups(res, a, groups), component, se_scale)
 
 
-def tz_minimum(res, a, groups=40, se_scale=1.0):
-    """Decide whether T_z of species a has a minimum with height, on layers of
-    equal counts (:func:`equal_count_profile`) over a grid that covers the bed.
+def _same_layers(res, other):
+    """Whether ``other``'s grid has ``res``'s bottom, layer width and radial bins
+    (grids fitted to each seed differ only in their tops)."""
+    g, h = res.grid, other.grid
+    n = min(len(g.z_edges), len(h.z_edges))
+    return (g.r_bins == h.r_bins and n >= 2 and np.allclose(g.z_edges[:n], h.z_edges[:n], rtol=0, atol=1e-12))
 
-    True (resolved): the lowest group is interior and T_z rises from it by
-    > 2 SE both below and above.  False (excluded): the lowest group is the
-    top one and lies > 2 SE below every other group, so T_z still falls where
-    the highest particle samples are.  None: neither.  ``se_scale`` multiplies
-    the standard errors (1 / sqrt(n): the decision n such runs would reach
-    together).  Returns a dict with ``ok`` and ``text``."""
-    z, T, E, share = equal_count_profile(res, a, groups, se_scale=se_scale)
-    if len(z) < 5:
-        return {"ok": None, "text": f"only {len(z)} layer groups"}
+
+def tz_minimum(res, a, groups=40, se_scale=1.0, per_seed=()):
+    """Decide whether T_z of species a has a minimum with height: the weighted
+    line fits of :func:`granular.paper.minimum.minimum_test` on layers of equal
+    counts (:func:`equal_count_profile`) over a grid that covers the bed.
+
+    ``per_seed``: the seeds' own results combined into ``res`` (their scatter
+    bounds the fits' errors from below); ``se_scale`` multiplies the standard
+    errors (1 / sqrt(n): the decision n such runs would reach together).
+    Returns the test's dict with ``ok`` (True resolved, False excluded, None
+    undecided) and ``text``."""
+    from .minimum import MIN_GROUPS_ABOVE, MIN_GROUPS_BELOW, MINIMUM_DEPTH, minimum_test
+
+    layers = equal_count_groups(res, a, groups)
+    z, T, E, share = group_profile(res, a, layers, se_scale=se_scale)
+    good = np.isfinite(T) & (E > 0) if len(z) else np.zeros(0, bool)
+    if good.sum() < MIN_GROUPS_ABOVE + MIN_GROUPS_BELOW - 1:
+        return {"ok": None, "text": f"only {int(good.sum())} layer groups with an error"}
+    layers = [l for l, g in zip(layers, good) if g]
+    z, T, E, share = z[good], T[good], E[good], share[good]
+    seeds = [group_profile(r, a, layers, se_scale=se_scale)[1:3] for r in per_seed if _same_layers(res, r)]
+    m = minimum_test(z, T, E, seeds if len(seeds) >= 2 else ())
     out_top = as_float(res.outside_grid[a, 1]) if res.outside_grid is not None else float("nan")
-    j = int(np.argmin(T))
     cover = (f"{len(z)} groups of equal counts up to {z[-1] * MM:.0f} mm, the top group holding "
              f"{100 * share[-1]:.1f} %; {100 * out_top:.2g} % above the grid")
-    if j == len(z) - 1:
-        nxt = int(np.argmin(T[:-1]))
-        excluded = (T[nxt] - T[j]) > K_SIGMA * combined_se(E[nxt], E[j])
-        return {"ok": False if excluded else None, "z_min": float(z[j]), "T_min": float(T[j]),
-                "text": f"lowest T_z {T[j] * UJ:.3g} ± {E[j] * UJ:.2g} µJ in the top group (z = "
-                        f"{z[j] * MM:.0f} mm), {'> 2 SE' if excluded else '< 2 SE'} below the next lowest "
-                        f"({T[nxt] * UJ:.3g} ± {E[nxt] * UJ:.2g} µJ at {z[nxt] * MM:.0f} mm); {cover}"}
-    if j == 0:
-        return {"ok": False, "z_min": float(z[0]), "T_min": float(T[0]),
-                "text": f"lowest T_z at the bottom ({z[0] * MM:.0f} mm); {cover}"}
-    jb = int(np.argmax(T[:j]))
-    ja = j + 1 + int(np.argmax(T[j + 1:]))
-    below = (T[jb] - T[j]) > K_SIGMA * combined_se(E[jb], E[j])
-    above = (T[ja] - T[j]) > K_SIGMA * combined_se(E[ja], E[j])
-    return {"ok": True if below and above else None, "z_min": float(z[j]), "T_min": float(T[j]),
-            "T_min_se": float(E[j]), "T_above": float(T[ja]), "T_above_se": float(E[ja]), "z_above": float(z[ja]),
-            "text": f"min {T[j] * UJ:.3g} ± {E[j] * UJ:.2g} µJ at z = {z[j] * MM:.0f} mm; rises to "
-                    f"{T[ja] * UJ:.3g} ± {E[ja] * UJ:.2g} µJ at {z[ja] * MM:.0f} mm"
-                    f"{'' if above else ' (rise < 2 SE)'}; {cover}"}
+    zse = f"{m['z_min_se'] * MM:.0f}" if m["z_min_se"] * MM >= 0.5 else "< 1"
+    rise = (f"lowest at z = {m['z_min'] * MM:.0f} ± {zse} mm (T_z {m['T_min'] * UJ:.3g} ± {m['T_min_se'] * UJ:.2g} "
+            f"µJ), from there to the top ({m['z_top'] * MM:.0f} mm) a rise of {m['rise'] * UJ:.3g} ± "
+            f"{m['rise_se'] * UJ:.2g} µJ ({100 * m['rise'] / abs(m['T_min']):.2g} %); strongest rise from "
+            f"{m['z_split'] * MM:.0f} mm: t = {m['t_up']:.2f} {'>' if m['t_up'] > m['critical'] else '<'} "
+            f"{m['critical']:.2f}, falling into it t = {m['t_dn']:.3g}")
+    bound = (f"rise + 2 SE at most {100 * m['bound']:.3g} % of the lowest T_z ({m['lowest'] * UJ:.3g} µJ) over every "
+             f"span to the top (largest from {m['z_bound'] * MM:.0f} mm), "
+             f"{'<' if m['bound'] < MINIMUM_DEPTH else '>'} {100 * MINIMUM_DEPTH:g} %")
+    if m["ok"] is False and m["bound"] >= MINIMUM_DEPTH:
+        bound = f"no fall into any split: fall + 2 SE at most {100 * m['fall_bound']:.2g} % of the lowest T_z"
+    m["text"] = f"{rise}; {bound}; {cover}"
+    return m
 
 
 def count_maxima(res, a, k_sigma=3.0, min_count=400.0):

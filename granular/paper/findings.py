@@ -23,6 +23,7 @@ from ..observables import BASE, PAIR, WALL
 from .analysis import (K_SIGMA, MM, UJ, as_float, axis_wall_vz, combined_se, count_maxima, energy_change,
                        eq9_vs_tz, finite, gt, base_balance, height_quantile, mean_height, pm, roll_centre, temperature,
                        tz_minimum)
+from .minimum import MINIMUM_DEPTH
 
 __all__ = ["Check", "Finding", "FindingResult", "Studies", "finding", "FINDINGS", "status", "check_findings",
            "compute_findings"]
@@ -185,23 +186,31 @@ def anisotropy(s):
 
 
 _MINIMUM_CRITERION = ("radially averaged T_z(z) in 40 layer groups of equal counts on a grid fitted to the "
-                      "bed (< 1 % of every species above it): resolved = the lowest group is interior and T_z "
-                      "rises from it by > 2 SE both below and above; excluded = the lowest group is the top one, "
-                      "> 2 SE below every other; every point and component")
+                      "bed (< 1 % of every species above it); at every split, weighted straight lines through the "
+                      "groups above and below it (slope errors: the larger of the fit's and the seeds' scatter). "
+                      "Resolved = at some split T_z rises to the top and falls into it from below, each slope "
+                      "beyond c SE, c (about 2.6-2.7) the 97.5 % point of the largest rise of a flat profile with "
+                      "the same errors, so a profile that does not rise is claimed at most 2.5 % of the time; "
+                      f"excluded = over every span from a split to the top, the rise + 2 SE stays below "
+                      f"{100 * MINIMUM_DEPTH:g} % of the lowest T_z (under half the shallowest resolved minimum); "
+                      "every point and component")
 
 
 def _tz_minima(pts):
-    flags, nums = [], []
+    flags, nums, undecided = [], [], []
     for p in pts:
         r = p["results"]
         for a in range(r.n_species):
-            m = tz_minimum(r, a)
+            m = tz_minimum(r, a, per_seed=p.get("per_seed") or ())
             flags.append(m["ok"])
             tag = {True: "yes", False: "NO", None: "?"}[m["ok"]]
+            if m["ok"] is None:
+                undecided.append(f"{p['point'].label} comp {a + 1}")
             nums.append(f"{p['point'].label} comp {a + 1} [{tag}]: {m['text']}")
     n_yes, n_no = sum(f is True for f in flags), sum(f is False for f in flags)
-    head = (f"minimum resolved in {n_yes} of {len(flags)} profiles, excluded in {n_no}, "
-            f"undecided in {len(flags) - n_yes - n_no}")
+    head = (f"minimum resolved in {n_yes} of {len(flags)} profiles, excluded in {n_no} (no rise above "
+            f"{100 * MINIMUM_DEPTH:g} % at 2 SE), undecided in {len(flags) - n_yes - n_no}"
+            + (": " + ", ".join(undecided) if undecided else ""))
     return Check(flags, "; ".join(nums), head)
 
 
