@@ -75,7 +75,7 @@ def test_minimum_policy_extends_only_undecided_profiles(monkeypatch):
     pol = adaptive.UntilMinimumDecided(step=0.5, cap=1.5, seeds=2)
     seen = []
 
-    def decided(res, a, groups=40, se_scale=1.0):
+    def decided(res, a, groups=40, se_scale=1.0, **test):
         seen.append(se_scale)
         return {"ok": True if a == 0 else False}
 
@@ -83,7 +83,7 @@ def test_minimum_policy_extends_only_undecided_profiles(monkeypatch):
     assert pol.more(_Res(100), planned) == 0.0
     assert pol.more(_Res(100, plateau=False), planned) == 50.0       # (untrusted error bars decide nothing)
     assert seen and all(math.isclose(s, 1 / math.sqrt(2)) for s in seen)
-    monkeypatch.setattr(analysis, "tz_minimum", lambda res, a, groups=40, se_scale=1.0: {"ok": None if a else True})
+    monkeypatch.setattr(analysis, "tz_minimum", lambda res, a, groups=40, se_scale=1.0, **test: {"ok": None if a else True})
     assert pol.more(_Res(100), planned) == 50.0
     assert pol.more(_Res(130), planned) == pytest.approx(20.0)       # (never past the cap)
     assert pol.more(_Res(150), planned) == 0.0

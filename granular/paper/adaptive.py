@@ -31,6 +31,12 @@ import attrs
 __all__ = ["UntilMinimumDecided", "UntilThresholdPrecise"]
 
 
+def _minimum():
+    from . import minimum
+
+    return minimum
+
+
 def _sampled(res):
     return float(res.protocol.phase("sample")[0])
 
@@ -52,6 +58,9 @@ class UntilMinimumDecided:
     cap: float = 2.0
     seeds: int = 2
     groups: int = 40
+    #: the test's settings (:mod:`.minimum`): part of the cache key, since they decide the extensions
+    depth: float = attrs.field(factory=lambda: _minimum().MINIMUM_DEPTH)
+    alpha: float = attrs.field(factory=lambda: _minimum().MINIMUM_ALPHA)
 
     def to_dict(self):
         return attrs.asdict(self)
@@ -64,7 +73,8 @@ class UntilMinimumDecided:
         if left <= 1e-9 * planned:
             return 0.0
         scale = 1.0 / math.sqrt(self.seeds)
-        if _errors_trusted(res) and all(tz_minimum(res, a, self.groups, se_scale=scale)["ok"] is not None for a in range(res.n_species)):
+        if _errors_trusted(res) and all(tz_minimum(res, a, self.groups, se_scale=scale, depth=self.depth,
+                                                   alpha=self.alpha)["ok"] is not None for a in range(res.n_species)):
             return 0.0
         return min(self.step * planned, left)
 

@@ -266,17 +266,21 @@ def _same_layers(res, other):
     return (g.r_bins == h.r_bins and n >= 2 and np.allclose(g.z_edges[:n], h.z_edges[:n], rtol=0, atol=1e-12))
 
 
-def tz_minimum(res, a, groups=40, se_scale=1.0, per_seed=()):
+def tz_minimum(res, a, groups=40, se_scale=1.0, per_seed=(), depth=None, alpha=None):
     """Decide whether T_z of species a has a minimum with height: the weighted
     line fits of :func:`granular.paper.minimum.minimum_test` on layers of equal
     counts (:func:`equal_count_profile`) over a grid that covers the bed.
 
     ``per_seed``: the seeds' own results combined into ``res`` (their scatter
     bounds the fits' errors from below); ``se_scale`` multiplies the standard
-    errors (1 / sqrt(n): the decision n such runs would reach together).
-    Returns the test's dict with ``ok`` (True resolved, False excluded, None
+    errors (1 / sqrt(n): the decision n such runs would reach together);
+    ``depth``, ``alpha``: the test's (None: :data:`.minimum.MINIMUM_DEPTH`,
+    :data:`.minimum.MINIMUM_ALPHA`).  Returns the test's dict with ``ok`` (True resolved, False excluded, None
     undecided) and ``text``."""
-    from .minimum import MIN_GROUPS_ABOVE, MIN_GROUPS_BELOW, MINIMUM_DEPTH, minimum_test
+    from .minimum import MIN_GROUPS_ABOVE, MIN_GROUPS_BELOW, MINIMUM_ALPHA, MINIMUM_DEPTH, minimum_test
+
+    depth = MINIMUM_DEPTH if depth is None else float(depth)
+    alpha = MINIMUM_ALPHA if alpha is None else float(alpha)
 
     layers = equal_count_groups(res, a, groups)
     z, T, E, share = group_profile(res, a, layers, se_scale=se_scale)
@@ -286,7 +290,7 @@ def tz_minimum(res, a, groups=40, se_scale=1.0, per_seed=()):
     layers = [l for l, g in zip(layers, good) if g]
     z, T, E, share = z[good], T[good], E[good], share[good]
     seeds = [group_profile(r, a, layers, se_scale=se_scale)[1:3] for r in per_seed if _same_layers(res, r)]
-    m = minimum_test(z, T, E, seeds if len(seeds) >= 2 else ())
+    m = minimum_test(z, T, E, seeds if len(seeds) >= 2 else (), depth=depth, alpha=alpha)
     out_top = as_float(res.outside_grid[a, 1]) if res.outside_grid is not None else float("nan")
     cover = (f"{len(z)} groups of equal counts up to {z[-1] * MM:.0f} mm, the top group holding "
              f"{100 * share[-1]:.1f} %; {100 * out_top:.2g} % above the grid")
@@ -298,8 +302,8 @@ def tz_minimum(res, a, groups=40, se_scale=1.0, per_seed=()):
             f"{m['critical']:.2f}, falling into it t = {m['t_dn']:.3g}")
     bound = (f"rise + 2 SE at most {100 * m['bound']:.3g} % of the lowest T_z ({m['lowest'] * UJ:.3g} µJ) over every "
              f"span to the top (largest from {m['z_bound'] * MM:.0f} mm), "
-             f"{'<' if m['bound'] < MINIMUM_DEPTH else '>'} {100 * MINIMUM_DEPTH:g} %")
-    if m["ok"] is False and m["bound"] >= MINIMUM_DEPTH:
+             f"{'<' if m['bound'] < depth else '>'} {100 * depth:g} %")
+    if m["ok"] is False and m["bound"] >= depth:
         bound = f"no fall into any split: fall + 2 SE at most {100 * m['fall_bound']:.2g} % of the lowest T_z"
     m["text"] = f"{rise}; {bound}; {cover}"
     return m

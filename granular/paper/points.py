@@ -154,9 +154,10 @@ def _wall_protocol(quick, scale, frequency):
 WALL_SAMPLE = (4.0, 2.0, 8.0)
 #: a main run's extensions while a T_z minimum is undecided (findings 3-4):
 #: steps of this share of the planned sampling, up to this multiple of it
-#: (a cap of 1.0: off, the default, since the undecided profiles of the full
-#: run need 6 to 6 400 times their sampling, or are flat at the top)
-MINIMUM_EXTENSION = (0.5, 1.0)
+#: (a cap of 1.0: off).  Judged on each run alone with errors / sqrt(seeds),
+#: only the runs of thin beds whose decision is open sample on (two of the
+#: 22 main runs in the full reproduction, 10-20 CPU-s each)
+MINIMUM_EXTENSION = (0.5, 2.0)
 
 
 def _wall_extension(quick, scale):
