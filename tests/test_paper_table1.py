@@ -79,12 +79,12 @@ def test_the_threshold_meeting_a_rate_that_grows_like_one_over_the_threshold():
     assert all(r == pytest.approx(1.0, rel=0.02) for r in ratios.values())
 
 
-def _with_tz(res, T_of_z):
-    """``res`` with T_z(z) of species 0 (every component) replaced by T_of_z and a tiny error."""
+def _with_tz(res, T_of_z, error=1e-9):
+    """``res`` with T_z(z) of species 0 (every component) replaced by T_of_z and an error ``error`` a layer."""
     z = res.grid.z_centres
     Tz = np.array(res.mean("T_z"), dtype=float)
     Tz[0, :, :] = T_of_z(z)[None, :]
-    E = np.full_like(Tz, 1e-9)
+    E = np.full_like(Tz, error)
     n = np.array(res.mean("n_z"), dtype=float)
     n[0] = np.where(z > 0, 1.0, 0.0)
     fields = dict(res.fields)
@@ -107,6 +107,27 @@ def test_equal_count_layers_and_the_tz_minimum():
     assert analysis.tz_minimum(falling, 0, groups=8)["ok"] is False      # excluded: still falling at the top
     rising = _with_tz(res, lambda z: 1e-5 * (1 + z / z.max()))
     assert analysis.tz_minimum(rising, 0, groups=8)["ok"] is False       # lowest at the bottom
+
+
+def test_the_seeds_of_a_tz_minimum_bound_its_errors():
+    """tz_minimum with the seeds combined into a profile: seeds that agree change
+    nothing; seeds whose rises differ widen the errors and can undecide it."""
+    res = synthetic_results(n_samples=20, seed=1)
+    zc = float(np.median(res.grid.z_centres[res.grid.z_centres > 0]))
+    top = float(res.grid.z_centres.max())
+    ramp = lambda k: (lambda z: 1e-5 * (1 + 0.5 * np.exp(-4 * z / zc)          # noqa: E731 (falls, then rises by k)
+                                        + k * np.clip((z - zc) / (top - zc), 0, None)))
+    combined = _with_tz(res, ramp(0.04), error=2e-8)
+    alone = analysis.tz_minimum(combined, 0, groups=16)
+    assert alone["ok"] is True
+    same = analysis.tz_minimum(combined, 0, groups=16, per_seed=[combined, combined])
+    assert same["t_up"] == pytest.approx(alone["t_up"]) and same["ok"] is True
+    apart = analysis.tz_minimum(combined, 0, groups=16,
+                                per_seed=[_with_tz(res, ramp(0.08), 2e-8), _with_tz(res, ramp(0.0), 2e-8)])
+    assert apart["rise_se"] > 2 * alone["rise_se"] and apart["ok"] is not True
+    # a seed on another grid (other radial bins) is not used
+    other = attrs.evolve(combined, grid=attrs.evolve(combined.grid, r_bins=combined.grid.r_bins + 1))
+    assert analysis.tz_minimum(combined, 0, groups=16, per_seed=[other, other])["t_up"] == pytest.approx(alone["t_up"])
 
 
 def test_the_gain_limit_of_a_sawtooth_base():
