@@ -40,8 +40,8 @@ __all__ = ["MINIMUM_ALPHA", "MINIMUM_DEPTH", "MIN_GROUPS_ABOVE", "MIN_GROUPS_BEL
 #: the largest chance of claiming a minimum on a profile that does not rise (one-sided, the splits scanned)
 MINIMUM_ALPHA = 0.025
 #: the rise (or fall) of T, relative to its lowest value, below which the profile counts as having no
-#: minimum: under half the shallowest minimum resolved in the paper's systems (4.8 % at m2/m1 = 0.25,
-#: component 1), twice the 1 % precision a group of the paper's protocol reaches
+#: minimum: twice the standard error of one layer group of the paper's protocol (0.6-1 %), so a smaller rise
+#: could not show in figures drawn from such statistics (the paper calls its minima "obvious")
 MINIMUM_DEPTH = 0.02
 #: the fewest groups a fitted line spans above and below a split
 MIN_GROUPS_ABOVE = 4
