@@ -192,8 +192,8 @@ _MINIMUM_CRITERION = ("radially averaged T_z(z) in 40 layer groups of equal coun
                       "beyond c SE, c (about 2.6-2.7) the 97.5 % point of the largest rise of a flat profile with "
                       "the same errors, so a profile that does not rise is claimed at most 2.5 % of the time; "
                       f"excluded = over every span from a split to the top, the rise + 2 SE stays below "
-                      f"{100 * MINIMUM_DEPTH:g} % of the lowest T_z (twice a group's 0.6-1 % error: a smaller rise would not "
-                      "show in the paper's figures); "
+                      f"{100 * MINIMUM_DEPTH:g} % of the lowest T_z (twice a group's 0.6-1 % error: a smaller "
+                      "rise would not show in the paper's figures); "
                       "every point and component")
 
 
