@@ -26,6 +26,8 @@ What the module measures, each on plain arrays so that synthetic fields test it:
 * :func:`pattern_amplitude` / :func:`pattern_contrast` -- the order parameter
   (the amplitude of the stripes that carry the power of the band
   ``0.7 k* <= |k| <= 1.3 k*``) and the peak's height over the noise around it;
+* :func:`pattern_symmetry` -- stripes, squares or hexagons: the angular
+  harmonics m_2, m_4, m_6 of S(k) on the ring of k* (2-, 4-, 6-fold peaks);
 * :func:`onset` -- Gamma_c from a fit of amplitude^2 = b + a max(0, Gamma - Gamma_c);
 * :func:`subharmonic` -- the correlation of the field one and two periods
   apart (-1 and +1 for an f / 2 standing wave) and the temporal spectrum of
@@ -51,7 +53,8 @@ from .errors import ValidationError
 __all__ = ["G", "Layer", "LayerRun", "experimental_wavelength", "height_field", "structure_factor",
            "radial_profile", "dominant_wavelength", "Wavelength", "pattern_amplitude",
            "pattern_contrast", "onset", "Onset", "subharmonic", "Subharmonic", "run_layer",
-           "run_sweep", "layer_renderer", "DISPERSION", "CONTRAST_THRESHOLD"]
+           "run_sweep", "layer_renderer", "DISPERSION", "CONTRAST_THRESHOLD", "pattern_symmetry",
+           "classify_symmetry", "Symmetry", "SYMMETRY_THRESHOLD", "KINDS"]
 
 #: gravitational acceleration (m/s^2)
 G = 9.81
@@ -99,6 +102,12 @@ def _check_layer(layer):
             raise ValidationError("width", layer.width, "a box width >= 4 particle diameters, or None")
     if layer.n_particles < 1:
         raise ValidationError("depth", layer.depth, "a layer of at least one sphere (H L^2 >= 1)")
+    if layer.friction is not None:
+        _positive("friction", layer.friction, "a Coulomb friction coefficient mu > 0, or None (smooth)")
+        if isinstance(layer.beta0, bool) or not -1.0 <= float(layer.beta0) <= 1.0:
+            raise ValidationError("beta0", layer.beta0, "a tangential restitution of sticking contacts in [-1, 1]")
+        if not 0.0 < float(layer.inertia) <= 2.0 / 3.0:
+            raise ValidationError("inertia", layer.inertia, "q = I / (m r^2) in (0, 2/3]")
 
 
 @attrs.frozen
@@ -109,7 +118,13 @@ class Layer:
     restitution ``restitution`` (pairs and base, as Bougie et al. used 0.7)
     inside Luding & McNamara's TC model: an impact within ``contact_time`` of a
     participant's previous one is elastic, which keeps the dense layer from
-    inelastic collapse when it lands on the base."""
+    inelastic collapse when it lands on the base.
+
+    ``friction`` = mu makes the spheres rough (:class:`granular.rough.RoughRule`
+    over that normal rule): Walton's Coulomb friction with the tangential
+    restitution ``beta0`` of sticking contacts, at pairs and the base, and
+    moments of inertia q m r^2 (``inertia`` = q); Bizon et al. used mu = 0.5,
+    beta0 = 0.35.  None: smooth spheres."""
 
     depth: float
     side: float
@@ -120,6 +135,9 @@ class Layer:
     contact_time: float = 1e-5
     seed: int = 0
     width: float | None = None
+    friction: float | None = None
+    beta0: float = 0.35
+    inertia: float = 0.4
 
     def __attrs_post_init__(self):
         _check_layer(self)
@@ -157,7 +175,13 @@ class Layer:
         return 3.0 * self.thickness + 4.0 * self.amplitude + v * v / (2 * G) + 4 * self.diameter
 
     def to_dict(self):
-        return attrs.asdict(self)
+        """The fields; a smooth layer leaves out those of friction (so its
+        digest, the key of cached runs, is the one it had before friction)."""
+        d = attrs.asdict(self)
+        if self.friction is None:
+            for k in ("friction", "beta0", "inertia"):
+                d.pop(k)
+        return d
 
     def digest(self) -> str:
         return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
@@ -177,6 +201,10 @@ class Layer:
         restitution = Restitution(pair=((e,),), wall=(e,), base=(e,))
         rule = TCModel(ConstantRestitution(restitution.pair, restitution.wall, restitution.base),
                        self.contact_time)
+        if self.friction is not None:
+            from .rough import RoughRule, WaltonFriction
+            rule = RoughRule(rule, WaltonFriction(mu=float(self.friction), beta0=float(self.beta0)),
+                             inertia=float(self.inertia))
         fill = self.amplitude + 1.6 * self.thickness + 2 * d
         return Scene(
             species=(Species("grain", diameter=d, count=self.n_particles, density=2500.0),),
@@ -340,6 +368,119 @@ def pattern_contrast(frames, lengths_xy, k_max=None):
     return float(Sk[i] / bg) if bg > 0 else math.inf
 
 
+#: the symmetry of a pattern is read only when its strongest angular harmonic
+#: is at least this (an isotropic ring of S(k), a labyrinth, has all near 0)
+SYMMETRY_THRESHOLD = 0.3
+
+#: the kinds :func:`pattern_symmetry` tells apart, by the order n of the
+#: angular harmonic of S(k) on the ring of k* that carries them
+KINDS = {2: "stripes", 4: "squares", 6: "hexagons"}
+
+
+@attrs.frozen
+class Symmetry:
+    """The angular order of a pattern: ``harmonics`` {n: m_n} for n = 2, 4, 6,
+    m_n = |sum S(theta) exp(i n theta)| / sum S(theta) over the band of k* (1 for
+    a pattern with n-fold symmetric peaks, 0 for an isotropic ring), averaged
+    over frames (and tiles); ``kind`` one of :data:`KINDS`' values or
+    "disordered"; ``angles`` (rad) and ``profile`` the frame-averaged S in
+    ``bins`` angular bins of the band (the figure's curve)."""
+
+    harmonics: dict
+    kind: str
+    k: float
+    angles: np.ndarray = attrs.field(eq=False)
+    profile: np.ndarray = attrs.field(eq=False)
+
+
+def _angular(S, KX, KY, k_star, bins):
+    """(angles of the band's box modes, their S, the angular bins' centres and
+    the mean S per bin; empty bins left out)."""
+    kk = np.hypot(KX, KY)
+    band = _band(KX, KY, k_star) & (kk > 0)
+    theta = np.mod(np.arctan2(KY[band], KX[band]), 2 * np.pi)
+    b = np.minimum((theta / (2 * np.pi) * bins).astype(np.int64), bins - 1)
+    counts = np.bincount(b, minlength=bins)
+    sums = np.bincount(b, weights=S[band], minlength=bins)
+    full = counts > 0
+    centres = (np.arange(bins) + 0.5) * 2 * np.pi / bins
+    return theta, S[band], centres[full], sums[full] / counts[full]
+
+
+def _harmonics(theta, weight, *_):
+    total = weight.sum()
+    if not total > 0:
+        return {n: 0.0 for n in KINDS}
+    return {n: float(abs((weight * np.exp(1j * n * theta)).sum()) / total) for n in KINDS}
+
+
+def classify_symmetry(harmonics, threshold=None, tie=0.05):
+    """The kind of pattern of angular harmonics {2: m2, 4: m4, 6: m6}: the
+    lowest n whose m_n is within ``tie`` of the largest (a sharp stripe
+    pattern has m2 = m4 = m6 = 1, squares m2 = m6 = 0, hexagons m2 = m4 = 0),
+    or "disordered" when the largest is below ``threshold``
+    (:data:`SYMMETRY_THRESHOLD`)."""
+    threshold = SYMMETRY_THRESHOLD if threshold is None else float(threshold)
+    top = max(harmonics.values())
+    if top < threshold:
+        return "disordered"
+    return KINDS[min(n for n, m in harmonics.items() if m >= top - tie)]
+
+
+def pattern_symmetry(frames, lengths_xy, k_star=None, k_max=None, tiles=1, bins=36):
+    """:class:`Symmetry` of a stack of height fields (T, ny, nx) or one field.
+
+    In each frame the power S(k) of the box modes in the band (1 -/+ 0.3) k*
+    gives the angular harmonics m_2, m_4, m_6 at the modes' exact angles
+    (the box's square lattice of modes alone gives a flat ring m_4 <= 0.03
+    from k* = 4 (2 pi / L) on, up to 0.18 on fewer modes); their
+    means over frames classify the pattern (:func:`classify_symmetry`); a
+    field whose S(k) peak does not stand out (:func:`pattern_contrast` at most
+    :data:`CONTRAST_THRESHOLD`) is "disordered" whatever its harmonics.
+    With ``tiles`` > 1 each frame is cut into tiles x tiles windows (a Hann
+    taper each), whose harmonics are averaged: domains of one symmetry but
+    different orientations then do not wash each other out as they do in the
+    whole box's S(k).  k* defaults to that of the frame-averaged S."""
+    frames = np.asarray(frames, dtype=float)
+    stack = frames if frames.ndim == 3 else frames[None]
+    tiles = int(tiles)
+    if tiles < 1:
+        raise ValidationError("tiles", tiles, "a whole number >= 1")
+    if int(bins) < 12:
+        raise ValidationError("bins", bins, "at least 12 angular bins")
+    KX, KY, S = structure_factor(stack, lengths_xy)
+    if k_star is None:
+        k_star, _ = _k_star(KX, KY, S, lengths_xy, k_max)
+    _, _, angles, profile = _angular(S, KX, KY, k_star, int(bins))
+    ny, nx = stack.shape[1:]
+    wy, wx = ny // tiles, nx // tiles
+    sub = (lengths_xy[0] * wx / nx, lengths_xy[1] * wy / ny)
+    if tiles > 1:
+        if min(wx, wy) < 4:
+            raise ValidationError("tiles", tiles, f"at most {min(nx, ny) // 4} tiles a side for this grid")
+        if 2 * np.pi / k_star > 0.5 * min(sub):
+            raise ValidationError("tiles", tiles, "tiles at least two wavelengths wide")
+        taper = np.outer(np.hanning(wy), np.hanning(wx))
+    KXw, KYw = _wavenumbers((wy, wx), sub)
+    acc = {n: [] for n in KINDS}
+    for h in stack:
+        for ty in range(tiles):
+            for tx in range(tiles):
+                w = h[ty * wy:(ty + 1) * wy, tx * wx:(tx + 1) * wx]
+                w = w - w.mean()
+                if tiles > 1:
+                    w = w * taper
+                Sw = np.abs(np.fft.fft2(w)) ** 2
+                m = _harmonics(*_angular(Sw, KXw, KYw, k_star, int(bins)))
+                for n in KINDS:
+                    acc[n].append(m[n])
+    harmonics = {n: float(np.mean(v)) for n, v in acc.items()}
+    kind = classify_symmetry(harmonics)
+    if pattern_contrast(stack, lengths_xy, k_max) <= CONTRAST_THRESHOLD:
+        kind = "disordered"
+    return Symmetry(harmonics, kind, float(k_star), angles, profile)
+
+
 @attrs.frozen
 class Onset:
     """Gamma_c of the fit amplitude^2 = b + a max(0, Gamma - Gamma_c), with the
@@ -485,11 +626,17 @@ class LayerRun:
 
 
 def run_layer(layer, periods, *, settle=0, samples_per_period=4, phase=0.0, bin_size=2.0,
-              quantile=0.9, callback=None):
+              quantile=0.9, callback=None, checkpoint=None, checkpoint_every=4):
     """Simulate ``layer`` for ``settle`` + ``periods`` drive periods and return
     a :class:`LayerRun` of the last ``periods`` (``bin_size`` in diameters:
     the lateral grid of the height field).  ``callback(sim, k)`` is called at
-    every sample k (movies)."""
+    every sample k (movies).
+
+    With ``checkpoint`` (a path stem) the engine state and the fields so far
+    are written to ``<stem>.h5`` and ``<stem>.npz`` every ``checkpoint_every``
+    periods, and a run whose checkpoint is there continues from it (the
+    result is the same as that of an uninterrupted run; its CPU and wall
+    seconds are summed over the sittings); a finished run removes them."""
     from .simulation import Simulation
 
     if not isinstance(layer, Layer):
@@ -505,16 +652,29 @@ def run_layer(layer, periods, *, settle=0, samples_per_period=4, phase=0.0, bin_
     if not 0.0 <= phase < 1.0:
         raise ValidationError("phase", phase, "a fraction of a period in [0, 1)")
     _positive("bin_size", bin_size)
+    if isinstance(checkpoint_every, bool) or int(checkpoint_every) < 1:
+        raise ValidationError("checkpoint_every", checkpoint_every, "a whole number of periods >= 1")
     Lx, Ly = layer.lengths_xy
     bins = (max(2, int(round(Lx / (bin_size * layer.diameter)))),
             max(2, int(round(Ly / (bin_size * layer.diameter)))))
     wall0, cpu0 = _time.perf_counter(), _time.process_time()
-    sim = Simulation(layer.scene())
+    heights, times = [], []
+    spent = {"collisions": 0, "wall": 0.0, "cpu": 0.0}
+    stem = None if checkpoint is None else Path(checkpoint)
+    resumed = stem is not None and _has_checkpoint(stem, layer)
+    if resumed:
+        from .checkpoint import load_checkpoint
+        sim = load_checkpoint(_file(stem, ".h5"))
+        with np.load(_file(stem, ".npz")) as z:
+            heights = list(z["heights"])
+            times = list(z["times"])
+            spent = json.loads(str(z["spent"]))
+    else:
+        sim = Simulation(layer.scene())
     T = 1.0 / layer.frequency
     c0 = sim.counters["collisions"]
-    heights, times = [], []
     n_samples = periods * m
-    for k in range(n_samples):
+    for k in range(len(heights), n_samples):
         t = (int(settle) + phase + k / m) * T
         if t > sim.time:
             sim.run(time=t - sim.time)
@@ -522,9 +682,44 @@ def run_layer(layer, periods, *, settle=0, samples_per_period=4, phase=0.0, bin_
         times.append(sim.time)
         if callback is not None:
             callback(sim, k)
-    return LayerRun(layer, np.asarray(heights), np.asarray(times), m, int(settle), float(phase),
-                    int(sim.counters["collisions"] - c0), _time.perf_counter() - wall0,
-                    _time.process_time() - cpu0)
+        if stem is not None and (k + 1) % (m * int(checkpoint_every)) == 0 and k + 1 < n_samples:
+            _save_checkpoint(stem, layer, sim, heights, times, {
+                "collisions": spent["collisions"] + int(sim.counters["collisions"] - c0),
+                "wall": spent["wall"] + _time.perf_counter() - wall0,
+                "cpu": spent["cpu"] + _time.process_time() - cpu0})
+    run = LayerRun(layer, np.asarray(heights), np.asarray(times), m, int(settle), float(phase),
+                   spent["collisions"] + int(sim.counters["collisions"] - c0),
+                   spent["wall"] + _time.perf_counter() - wall0,
+                   spent["cpu"] + _time.process_time() - cpu0)
+    if stem is not None:
+        for suffix in (".h5", ".npz"):
+            _file(stem, suffix).unlink(missing_ok=True)
+    return run
+
+
+def _file(stem, suffix):
+    return stem.parent / (stem.name + suffix)
+
+
+def _has_checkpoint(stem, layer):
+    npz, h5 = _file(stem, ".npz"), _file(stem, ".h5")
+    if not (npz.exists() and h5.exists()):
+        return False
+    with np.load(npz) as z:
+        if str(z["layer"]) != layer.digest():
+            raise ValidationError("checkpoint", str(stem), f"a checkpoint of this layer ({layer.digest()}), "
+                                  f"not of layer {z['layer']}")
+    return True
+
+
+def _save_checkpoint(stem, layer, sim, heights, times, spent):
+    from .checkpoint import save_checkpoint
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(_file(stem, ".h5"), sim)
+    tmp = stem.with_name(f".{stem.name}.tmp.npz")
+    np.savez(tmp, heights=np.asarray(heights), times=np.asarray(times), spent=json.dumps(spent),
+             layer=layer.digest())
+    tmp.replace(_file(stem, ".npz"))
 
 
 def _run_cached(args):

@@ -243,3 +243,153 @@ def test_subharmonic_peak_is_exact_for_an_odd_number_of_periods(rng):
     t = np.arange(m * periods + 2) / m           # and two samples of a sixteenth period
     res = P.subharmonic(np.cos(np.pi * t)[:, None, None] * h + rng.normal(0, 1e-4, (len(t), N, N)), m, L)
     assert res.peak == 0.5 and len(res.series) == 14 * m
+
+
+# ------------------------------------------------------------------ symmetry: stripes, squares, hexagons
+
+def _modes(modes, lengths, shape, phases=None):
+    """sum of cos(k.x + phase) over the box modes ``modes`` ((p, q): k = 2 pi (p / Lx, q / Ly))."""
+    ny, nx = shape
+    x = (np.arange(nx) + 0.5) / nx * lengths[0]
+    y = (np.arange(ny) + 0.5) / ny * lengths[1]
+    X, Y = np.meshgrid(x, y)
+    phases = np.zeros(len(modes)) if phases is None else phases
+    return sum(np.cos(2 * np.pi * (p * X / lengths[0] + q * Y / lengths[1]) + ph)
+               for (p, q), ph in zip(modes, phases))
+
+
+_orientation = st.tuples(st.integers(-6, 6), st.integers(-6, 6)).filter(lambda m: 9 <= m[0] ** 2 + m[1] ** 2 <= 36)
+_phase = st.floats(0, 2 * math.pi)
+
+
+@settings(max_examples=40, deadline=None)
+@given(mode=_orientation, phase=_phase, amp=st.floats(1e-4, 1e-2))
+def test_stripes_of_any_orientation_are_stripes(mode, phase, amp):
+    h = amp * _modes([mode], L, (N, N), [phase])
+    s = P.pattern_symmetry(h, L)
+    assert s.kind == "stripes"
+    # two opposite peaks: every even harmonic is 1 (rounding of the FFT ~ n eps)
+    assert all(m == pytest.approx(1.0, abs=1e-9) for m in s.harmonics.values())
+
+
+@settings(max_examples=40, deadline=None)
+@given(mode=_orientation, phases=st.tuples(_phase, _phase), ratio=st.floats(0.8, 1.0))
+def test_squares_of_any_orientation_are_squares(mode, phases, ratio):
+    p, q = mode
+    h = _modes([(p, q)], L, (N, N), [phases[0]]) + ratio * _modes([(-q, p)], L, (N, N), [phases[1]])
+    s = P.pattern_symmetry(h, L)
+    assert s.kind == "squares"
+    assert s.harmonics[4] == pytest.approx(1.0, abs=1e-9)
+    # unequal amplitudes a, b (powers a^2, b^2 at 0 and 90 deg) leave m2 = m6 = (a^2 - b^2) / (a^2 + b^2)
+    assert s.harmonics[2] == pytest.approx((1 - ratio ** 2) / (1 + ratio ** 2), abs=1e-9)
+    assert s.harmonics[6] == pytest.approx(s.harmonics[2], abs=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(a=st.integers(2, 4), phases=st.tuples(_phase, _phase, _phase), noise=st.floats(0.0, 0.1))
+def test_hexagons_are_hexagons(a, phases, noise):
+    # k1 = (2a, 0) 2pi/Lx, k2,3 = (-a, +-b) with b / Ly = sqrt(3) a / Lx: three modes of one |k| at 120 deg
+    b = 2 * a
+    Lx = 0.064
+    lengths = (Lx, b * Lx / (math.sqrt(3) * a))
+    shape = (int(round(N * lengths[1] / Lx)), N)
+    h = _modes([(2 * a, 0), (-a, b), (-a, -b)], lengths, shape, list(phases))
+    h = h + noise * np.random.default_rng(a).normal(size=shape)
+    s = P.pattern_symmetry(h, lengths)
+    assert s.kind == "hexagons"
+    assert s.harmonics[6] > 0.9 > 0.1 > max(s.harmonics[2], s.harmonics[4])
+
+
+def test_noise_and_an_isotropic_ring_are_disordered(rng):
+    noise = rng.normal(0.0, 1e-3, (12, N, N))
+    assert P.pattern_symmetry(noise, L).kind == "disordered"
+    # a labyrinth: the modes of one ring |k| = 5 (2 pi / L) at all their angles, random phases
+    ring = [(p, q) for p in range(-5, 6) for q in range(-5, 6) if p * p + q * q == 25 and (q > 0 or (q == 0 and p > 0))]
+    frames = [_modes(ring, L, (N, N), rng.uniform(0, 2 * math.pi, len(ring))) for _ in range(6)]
+    s = P.pattern_symmetry(np.array(frames), L)
+    assert s.kind == "disordered" and max(s.harmonics.values()) < P.SYMMETRY_THRESHOLD
+
+
+def test_tiles_read_squares_in_domains_of_two_orientations():
+    # a box 2L x 2L in four tiles L x L, a checkerboard of two square domains: along the axes,
+    # modes (10, 0), (0, 10), and turned by 53 deg, (6, 8), (-8, 6) (the same |k|, 5 wavelengths a tile)
+    n, box = 2 * N, (2 * L[0], 2 * L[1])
+    axes = _modes([(10, 0), (0, 10)], box, (n, n))
+    turned = _modes([(6, 8), (-8, 6)], box, (n, n))
+    h = axes.copy()
+    h[:N, N:] = turned[:N, N:]
+    h[N:, :N] = turned[N:, :N]
+    whole = P.pattern_symmetry(h, box)
+    # the two orientations' 4-fold harmonics cancel in part: |1 + exp(4i 53.13 deg)| / 2 = 0.28
+    assert whole.harmonics[4] < 0.4
+    tiled = P.pattern_symmetry(h, box, tiles=2)
+    assert tiled.kind == "squares" and tiled.harmonics[4] > 0.8
+
+
+def test_classify_symmetry_takes_the_lowest_order_within_the_tie():
+    assert P.classify_symmetry({2: 1.0, 4: 1.0, 6: 1.0}) == "stripes"
+    assert P.classify_symmetry({2: 0.4, 4: 0.95, 6: 0.1}) == "squares"
+    assert P.classify_symmetry({2: 0.0, 4: 0.02, 6: 0.9}) == "hexagons"
+    assert P.classify_symmetry({2: 0.1, 4: 0.2, 6: 0.1}) == "disordered"
+
+
+def test_bad_symmetry_parameters_are_refused():
+    h = _modes([(4, 0)], L, (N, N))
+    with pytest.raises(ValidationError, match=r"^tiles = "):
+        P.pattern_symmetry(h, L, tiles=0)
+    with pytest.raises(ValidationError, match=r"^tiles = "):
+        P.pattern_symmetry(h, L, tiles=4)           # tiles a quarter of the box: one wavelength each
+    with pytest.raises(ValidationError, match=r"^bins = "):
+        P.pattern_symmetry(h, L, bins=4)
+
+
+# ------------------------------------------------------------------ friction and checkpoints
+
+def test_a_rough_layer_has_walton_friction_over_the_smooth_rule():
+    from granular.rough import RoughRule, WaltonFriction
+    from granular.rules import TCModel
+
+    smooth = P.Layer(depth=3.0, side=16.0, gamma=2.5, fstar=0.4)
+    rough = P.Layer(depth=3.0, side=16.0, gamma=2.5, fstar=0.4, friction=0.5)
+    assert "friction" not in smooth.to_dict() and rough.to_dict()["friction"] == 0.5
+    assert smooth.digest() != rough.digest()
+    rule = rough.scene().rule
+    assert isinstance(rule, RoughRule) and isinstance(rule.normal, TCModel)
+    assert isinstance(rule.tangential, WaltonFriction)
+    assert rule.tangential.mu == pytest.approx(0.5) and rule.tangential.beta0 == pytest.approx(0.35)
+    assert not isinstance(smooth.scene().rule, RoughRule)
+
+
+@pytest.mark.parametrize("field, value", [("friction", 0.0), ("friction", -0.5), ("friction", float("inf")),
+                                          ("beta0", 1.5), ("inertia", 0.0), ("inertia", 0.9)])
+def test_bad_friction_parameters_are_refused_naming_the_field(field, value):
+    kw = dict(depth=3.0, side=16.0, gamma=2.5, fstar=0.4, friction=0.5)
+    kw[field] = value
+    with pytest.raises(ValidationError, match=rf"^{field} = "):
+        P.Layer(**kw)
+
+
+def test_an_interrupted_run_continues_from_its_checkpoint(tmp_path):
+    layer = P.Layer(depth=2.0, side=8.0, gamma=2.8, fstar=0.4, friction=0.5)
+    whole = P.run_layer(layer, 4, samples_per_period=2)
+
+    class Stop(Exception):
+        pass
+
+    def stop(sim, k):
+        if k == 5:                                   # after the checkpoint at 2 periods (sample 3)
+            raise Stop
+
+    stem = tmp_path / "layer"
+    with pytest.raises(Stop):
+        P.run_layer(layer, 4, samples_per_period=2, callback=stop, checkpoint=stem, checkpoint_every=2)
+    assert (tmp_path / "layer.h5").is_file() and (tmp_path / "layer.npz").is_file()
+    resumed = P.run_layer(layer, 4, samples_per_period=2, checkpoint=stem, checkpoint_every=2)
+    assert np.array_equal(resumed.heights, whole.heights) and np.array_equal(resumed.times, whole.times)
+    assert resumed.collisions == whole.collisions
+    assert not (tmp_path / "layer.h5").exists()      # a finished run removes its checkpoint
+    other = P.Layer(depth=2.0, side=8.0, gamma=2.9, fstar=0.4, friction=0.5)
+    with pytest.raises(Stop):
+        P.run_layer(layer, 4, samples_per_period=2, callback=stop, checkpoint=stem, checkpoint_every=2)
+    with pytest.raises(ValidationError, match=r"^checkpoint = "):
+        P.run_layer(other, 4, samples_per_period=2, checkpoint=stem)
