@@ -155,6 +155,120 @@ def run_part(name, p, a, out):
     return runs
 
 
+def _cached_runs(cache, p, workers=0):
+    """The cached runs of a part (run_sweep finds them in the cache and runs nothing)."""
+    return P.run_sweep(part_layers(p), p["periods"], workers=0, cache_dir=cache, progress=False,
+                       samples_per_period=4)
+
+
+def _field_panels(fig, axes, run, row, title):
+    """The last strobe's height field, log S(k) of the saturated strobes, S(theta) on the ring of k*."""
+    import matplotlib.pyplot as plt
+
+    layer, d = run.layer, run.layer.diameter
+    L = layer.lengths_xy
+    sat = run.saturated()
+    h = sat[-1]
+    dh = (h - h.mean()) / d
+    lim = float(np.percentile(np.abs(dh), 95))
+    axes[0].imshow(dh, origin="lower", cmap="RdBu_r", vmin=-lim, vmax=lim,
+                   extent=(0, L[0] / d, 0, L[1] / d))
+    axes[0].set_title(f"{title}: h - <h> (d)", fontsize=8)
+    axes[0].set_xlabel("x / d", fontsize=8)
+    KX, KY, S = P.structure_factor(sat, L)
+    Ss = np.fft.fftshift(S)
+    kx, ky = np.fft.fftshift(KX[0]) * d, np.fft.fftshift(KY[:, 0]) * d
+    axes[1].imshow(np.log10(Ss + Ss.max() * 1e-4), origin="lower", extent=(kx[0], kx[-1], ky[0], ky[-1]),
+                   cmap="magma")
+    axes[1].add_patch(plt.Circle((0, 0), 2 * np.pi / row["lambda_d"], fill=False, color="c", ls="--"))
+    lim_k = 2.2 * 2 * np.pi / row["lambda_d"]
+    axes[1].set_xlim(-lim_k, lim_k)
+    axes[1].set_ylim(-lim_k, lim_k)
+    axes[1].set_title(rf"log S(k); $\lambda = {row['lambda_d']:.1f} \pm {row['lambda_err_d']:.1f}\,d$", fontsize=8)
+    axes[1].set_xlabel("$k_x d$", fontsize=8)
+    sym = P.pattern_symmetry(sat, L, tiles=row["tiles"])
+    axes[2].plot(np.degrees(sym.angles), sym.profile / sym.profile.max(), "-", lw=1)
+    axes[2].set_xlim(0, 360)
+    axes[2].set_xticks([0, 90, 180, 270, 360])
+    axes[2].set_title(f"S on the ring: m2 {row['m2']:.2f}, m4 {row['m4']:.2f}, m6 {row['m6']:.2f} "
+                      f"-> {row['symmetry']}", fontsize=8)
+    axes[2].set_xlabel("angle of k (deg)", fontsize=8)
+    for ax in axes:
+        ax.tick_params(labelsize=7)
+
+
+def figures(out, cache, parts, render_size=900):
+    """friction_compare.png, onset_friction.png and the large layer's large_top.png / large_fields.png."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    summary = json.loads((out / "friction_summary.json").read_text())
+    if "compare" in summary:
+        p = parts["compare"]
+        runs = _cached_runs(cache, p)
+        rows = summary["compare"]["rows"]
+        fig, ax = plt.subplots(len(runs), 3, figsize=(11, 3.1 * len(runs)), squeeze=False)
+        for i, (run, row) in enumerate(zip(runs, rows)):
+            mu = "smooth" if row["friction"] is None else f"rough mu = {row['friction']}"
+            _field_panels(fig, ax[i], run, row, rf"{mu}, $f^* = {row['fstar']}$, $\Gamma = {row['gamma']}$")
+        fig.tight_layout()
+        fig.savefig(out / "friction_compare.png", dpi=90)
+        plt.close(fig)
+    if "onset" in summary or "square6" in summary:
+        fig, ax = plt.subplots(figsize=(5.5, 3.8))
+        series = []
+        if "onset" in summary:
+            for key, label in (("mu=0.5", "rough, square 48 d, H = 4 d"), ("smooth", "smooth, square 48 d, H = 4 d")):
+                mu = None if key == "smooth" else MU
+                series.append((label, [r for r in summary["onset"]["rows"] if r["friction"] == mu],
+                               summary["onset"]["onsets"].get(key)))
+        if "square6" in summary:
+            series.append(("smooth, square 48 d, H = 6 d", summary["square6"]["rows"],
+                           summary["square6"]["onsets"].get("smooth")))
+        strip = out / "summary.json"
+        if strip.exists():
+            s3 = json.loads(strip.read_text())
+            series.append(("smooth, strip 160 x 8 d, H = 6 d", [r for r in s3["rows"] if r["fstar"] == 0.4],
+                           s3["onsets"].get("0.4")))
+        for i, (label, pts, o) in enumerate(series):
+            pts = sorted(pts, key=lambda r: r["gamma"])
+            g = np.array([r["gamma"] for r in pts])
+            lab = label if o is None else f"{label}: $\Gamma_c$ = {o['gamma_c']:.2f}"
+            ax.plot(g, [r["order_parameter_d"] for r in pts], "o", color=f"C{i}", label=lab, ms=4)
+            if o is not None:
+                gg = np.linspace(min(o["fitted_gammas"]), max(o["fitted_gammas"]), 200)
+                ax.plot(gg, np.sqrt(np.maximum(0, o["floor"] + o["slope"] * np.maximum(0, gg - o["gamma_c"]))),
+                        "-", color=f"C{i}", lw=1)
+                ax.axvspan(o["low"], o["high"], color=f"C{i}", alpha=0.12)
+        ax.axvline(2.5, color="k", ls=":", lw=1, label=r"experiment $\Gamma_c \approx 2.5$")
+        ax.set_xlabel(r"$\Gamma$ ($f^* = 0.4$)")
+        ax.set_ylabel("order parameter / d")
+        ax.legend(fontsize=6.5)
+        fig.tight_layout()
+        fig.savefig(out / "onset_friction.png", dpi=110)
+        plt.close(fig)
+    if "large" in summary:
+        p = parts["large"]
+        layer = part_layers(p)[0]
+        stem = f"large-{layer.digest()}-p{p['periods']}"
+        run = P.LayerRun.load(cache / f"{stem}.npz")
+        row = summary["large"]["rows"][0]
+        fig, ax = plt.subplots(1, 3, figsize=(11, 3.4))
+        _field_panels(fig, ax, run, row, f"N = {row['n']}, rough")
+        fig.tight_layout()
+        fig.savefig(out / "large_fields.png", dpi=90)
+        plt.close(fig)
+        final = cache / f"{stem}-final.npz"
+        if final.exists():
+            from granular.render import write_png
+            z = np.load(final)
+            r = P.layer_renderer(layer, size=(render_size, render_size), sphere_resolution=6, antialias=None)
+            img = r.render(z["positions"], z["radii"], z["species"], base_height=float(z["base_height"]))
+            r.close()
+            write_png(img, out / "large_top.png")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("part", choices=sorted(PARTS) + ["figures"])
@@ -162,13 +276,13 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=1, help="dask worker processes (0: run here)")
     ap.add_argument("--cache", default="/tmp/patterns_friction_cache", help="folder of the finished layers")
     ap.add_argument("--out", default="docs/_static/patterns", help="folder of friction_summary.json, figures")
+    ap.add_argument("--render-size", type=int, default=900, help="pixels a side of the large layer's top view")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     parts = SMALL if a.small else PARTS
     if a.part == "figures":
-        from patterns_friction_figures import figures
-        figures(out, Path(a.cache), parts)
+        figures(out, Path(a.cache), parts, a.render_size)
         return
     run_part(a.part, parts[a.part], a, out)
 

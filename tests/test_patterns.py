@@ -197,7 +197,10 @@ def test_sweep_runs_in_order_and_caches(tmp_path):
                                         (["--gamma", "3", "--fstar", "-1"], "--fstar"),
                                         (["--gamma", "3", "--fstar", "0.4", "--depth", "0.2"], "--depth"),
                                         (["--gamma", "3", "--fstar", "0.4", "--side", "2"], "--side"),
-                                        (["--gamma", "3", "--fstar", "0.4", "--periods", "1"], "--periods")])
+                                        (["--gamma", "3", "--fstar", "0.4", "--periods", "1"], "--periods"),
+                                        (["--gamma", "3", "--fstar", "0.4", "--friction", "-0.5"], "--friction"),
+                                        (["--gamma", "3", "--fstar", "0.4", "--friction", "0.5", "--beta0", "2"],
+                                         "--beta0")])
 def test_cli_refuses_bad_parameters_naming_the_flag(capsys, argv, flag):
     from granular import cli
 
@@ -215,7 +218,7 @@ def test_cli_prints_the_patterns_numbers(capsys):
                      "--depth", "3", "--periods", "8"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["n"] == 192 and out["lambda_exp_over_H"] == pytest.approx(P.experimental_wavelength(0.5))
-    assert {"lambda_d", "order_parameter_d", "contrast", "c1", "c2", "spectral_peak_f"} <= set(out)
+    assert {"lambda_d", "order_parameter_d", "contrast", "c1", "c2", "spectral_peak_f", "m4", "symmetry"} <= set(out)
 
 
 def test_examples_run_small(tmp_path):
@@ -233,6 +236,15 @@ def test_examples_run_small(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert len(summary["rows"]) == 5 and "0.5" in summary["onsets"]
     for name in ("dispersion", "amplitude", "subharmonic", "structure_factor"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 0
+    script = str(root / "examples/patterns_friction.py")
+    for part in ("compare", "onset", "large", "figures"):
+        subprocess.run([sys.executable, script, part, "--small", "--workers", "0", "--cache", str(tmp_path / "c"),
+                        "--out", str(tmp_path), "--render-size", "64"], check=True, cwd=tmp_path)
+    friction = json.loads((tmp_path / "friction_summary.json").read_text())
+    assert {r["friction"] for r in friction["compare"]["rows"]} == {None, 0.5}
+    assert "mu=0.5" in friction["onset"]["onsets"]
+    for name in ("friction_compare", "onset_friction", "large_fields", "large_top"):
         assert (tmp_path / f"{name}.png").stat().st_size > 0
 
 

@@ -3,9 +3,12 @@
 Runs a :class:`granular.patterns.Layer` for ``--periods`` drive periods and
 prints one JSON object: the wavelength (in diameters and over H, beside the
 experiments' dispersion relation), the order parameter, the contrast of the
-S(k) peak, the correlations one and two periods apart and the spectral peak
+S(k) peak, the angular harmonics m2, m4, m6 of S(k) and the symmetry they
+give (stripes, squares, hexagons or disordered), the correlations one and two periods apart and the spectral peak
 of the dominant mode (0.5: the response at f / 2).  The second half of the
-run is analysed.  Sweeps and figures: examples/patterns_sweep.py.
+run is analysed.  ``--friction`` mu makes the spheres rough (Walton's friction
+law, ``--beta0``).  Sweeps and figures: examples/patterns_sweep.py and
+examples/patterns_friction.py.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ __all__ = ["add_parser", "run"]
 
 _FLAGS = {"depth": "--depth", "side": "--side", "width": "--width", "gamma": "--gamma",
           "fstar": "--fstar", "restitution": "--restitution", "periods": "--periods",
-          "samples_per_period": "--samples-per-period", "diameter": "--diameter"}
+          "samples_per_period": "--samples-per-period", "diameter": "--diameter", "friction": "--friction",
+          "beta0": "--beta0"}
 
 
 def add_parser(sub):
@@ -30,6 +34,10 @@ def add_parser(sub):
     p.add_argument("--diameter", type=float, default=1e-3, help="sphere diameter, m (default 1e-3)")
     p.add_argument("--periods", type=int, default=30, help="drive periods to run (default 30)")
     p.add_argument("--samples-per-period", type=int, default=4, help="height fields a period (default 4)")
+    p.add_argument("--friction", type=float, default=None,
+                   help="Coulomb friction mu of rough spheres (default: smooth spheres)")
+    p.add_argument("--beta0", type=float, default=0.35,
+                   help="tangential restitution of sticking contacts, with --friction (default 0.35)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
     return p
@@ -42,7 +50,7 @@ def run(args):
     try:
         layer = P.Layer(depth=args.depth, side=args.side, width=args.width, gamma=args.gamma,
                         fstar=args.fstar, restitution=args.restitution, diameter=args.diameter,
-                        seed=args.seed)
+                        seed=args.seed, friction=args.friction, beta0=args.beta0)
         if args.periods < 2:
             raise ValidationError("periods", args.periods, "a whole number >= 2 (the second half is analysed)")
         res = P.run_layer(layer, args.periods, samples_per_period=args.samples_per_period)
@@ -57,6 +65,8 @@ def run(args):
            "lambda_exp_over_H": float(P.experimental_wavelength(layer.fstar)),
            "order_parameter_d": P.pattern_amplitude(sat, L) / d, "contrast": P.pattern_contrast(sat, L),
            "collisions": res.collisions, "cpu_seconds": round(res.cpu_seconds, 3)}
+    sym = P.pattern_symmetry(sat, L)
+    out.update(m2=sym.harmonics[2], m4=sym.harmonics[4], m6=sym.harmonics[6], symmetry=sym.kind)
     if len(res.heights) // 2 >= 4 * res.samples_per_period:
         sub = P.subharmonic(res.heights[len(res.heights) // 2:], res.samples_per_period, L)
         out.update(c1=sub.c1, c2=sub.c2, spectral_peak_f=sub.peak)
