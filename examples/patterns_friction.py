@@ -3,6 +3,8 @@
 
     python examples/patterns_friction.py compare      # rough vs smooth at one (f*, Gamma), square boxes
     python examples/patterns_friction.py onset        # Gamma_c of rough (and smooth) square layers
+    python examples/patterns_friction.py square6      # Gamma_c of the strip study's smooth layer in a square box
+    python examples/patterns_friction.py tc           # Gamma_c with the TC model's window cut to 2 us
     python examples/patterns_friction.py large        # one layer of >= 10^5 rough spheres, checkpointed
     python examples/patterns_friction.py figures      # docs/_static/patterns/ from the cached runs
     python examples/patterns_friction.py compare --small --workers 0 --out /tmp/pf   # seconds
@@ -47,6 +49,9 @@ PARTS = {
     # the strip study's layer (6 d deep, f* = 0.4) in a square box: the strip's width alone changed
     "square6": dict(depth=6.0, side=48.0, periods=24,
                     points=tuple((0.4, g) for g in (1.7, 2.0, 2.3, 2.6, 2.9)), frictions=(None,)),
+    # the TC model's window cut from 10 us to 2 us (fewer impacts made elastic), smooth, as "onset"
+    "tc": dict(depth=4.0, side=48.0, periods=24, contact_time=2e-6,
+               points=tuple((0.4, g) for g in (1.7, 2.0, 2.3, 2.6, 2.9)), frictions=(None,)),
 }
 SMALL = {
     "compare": dict(depth=3.0, side=24.0, periods=8, points=((0.4, 2.8),), frictions=(None, MU)),
@@ -55,11 +60,14 @@ SMALL = {
     "large": dict(depth=3.0, side=24.0, periods=8, points=((0.4, 2.8),), frictions=(MU,)),
     "square6": dict(depth=3.0, side=16.0, periods=8, points=tuple((0.4, g) for g in (1.7, 2.3, 2.9, 3.2)),
                     frictions=(None,)),
+    "tc": dict(depth=3.0, side=16.0, periods=8, contact_time=2e-6,
+               points=tuple((0.4, g) for g in (1.7, 2.3, 2.9, 3.2)), frictions=(None,)),
 }
 
 
 def part_layers(p):
-    return [P.Layer(depth=p["depth"], side=p["side"], gamma=g, fstar=f, friction=mu)
+    extra = {"contact_time": p["contact_time"]} if "contact_time" in p else {}
+    return [P.Layer(depth=p["depth"], side=p["side"], gamma=g, fstar=f, friction=mu, **extra)
             for mu in p["frictions"] for f, g in p["points"]]
 
 
@@ -141,7 +149,7 @@ def run_part(name, p, a, out):
     entry = {"parameters": {k: v for k, v in p.items()}, "mu": MU, "beta0": BETA0, "rows": rows,
              "cpu_seconds_total": sum(r["cpu_seconds"] for r in rows),
              "wall_seconds_this_call": time.perf_counter() - t0}
-    if name in ("onset", "square6"):
+    if name in ("onset", "square6", "tc"):
         entry["onsets"] = _onsets(rows)
     _update_summary(out, name, entry)
     for r in rows:
@@ -226,6 +234,9 @@ def figures(out, cache, parts, render_size=900):
         if "square6" in summary:
             series.append(("smooth, square 48 d, H = 6 d", summary["square6"]["rows"],
                            summary["square6"]["onsets"].get("smooth")))
+        if "tc" in summary:
+            series.append(("smooth, square 48 d, H = 4 d, TC 2 us", summary["tc"]["rows"],
+                           summary["tc"]["onsets"].get("smooth")))
         strip = out / "summary.json"
         if strip.exists():
             s3 = json.loads(strip.read_text())

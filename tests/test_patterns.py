@@ -332,7 +332,7 @@ def test_tiles_read_squares_in_domains_of_two_orientations():
     h[:N, N:] = turned[:N, N:]
     h[N:, :N] = turned[N:, :N]
     whole = P.pattern_symmetry(h, box)
-    # the two orientations' 4-fold harmonics cancel in part: |1 + exp(4i 53.13 deg)| / 2 = 0.28
+    # the two orientations' 4-fold harmonics cancel in part (|1 + exp(4i 53.13 deg)| / 2 = 0.28, 0.25 here)
     assert whole.harmonics[4] < 0.4
     tiled = P.pattern_symmetry(h, box, tiles=2)
     assert tiled.kind == "squares" and tiled.harmonics[4] > 0.8
