@@ -117,6 +117,21 @@ def _onsets(rows):
     return res
 
 
+def _partial_run(layer, stem, final, m):
+    """The periods a running (or stopped) large layer's checkpoint holds, as a LayerRun,
+    and its spheres at the checkpoint for the top view."""
+    from granular.checkpoint import load_checkpoint
+
+    with np.load(f"{stem}.npz") as z:
+        heights, times, spent = z["heights"], z["times"], json.loads(str(z["spent"]))
+    sim = load_checkpoint(f"{stem}.h5")
+    np.savez_compressed(final, positions=sim.positions, radii=sim.radii, species=sim.species,
+                        base_height=sim.base_height, time=sim.time)
+    k = len(heights) // m * m
+    return P.LayerRun(layer, heights[:k].astype(float), times[:k], m, 0, 0.0, spent["collisions"],
+                      spent["wall"], spent["cpu"])
+
+
 def run_part(name, p, a, out):
     layers = part_layers(p)
     print(f"{name}: {len(layers)} layers of {layers[0].n_particles} spheres, {p['periods']} periods each",
@@ -128,10 +143,12 @@ def run_part(name, p, a, out):
         cache.mkdir(parents=True, exist_ok=True)
         stem = f"large-{layer.digest()}-p{p['periods']}"
         final = cache / f"{stem}-final.npz"
-        done = cache / f"{stem}.npz"
+        done = cache / f"{stem}-run.npz"
         m = 4
         if done.exists():
             run = P.LayerRun.load(done)
+        elif a.partial:
+            run = _partial_run(layer, cache / stem, final, m)
         else:
             def keep_last(sim, k):
                 if k == p["periods"] * m - 1:
@@ -145,7 +162,7 @@ def run_part(name, p, a, out):
     else:
         runs = P.run_sweep(layers, p["periods"], workers=a.workers, cache_dir=a.cache, samples_per_period=4)
         tiles = 1
-    rows = [analyse(r, tiles=tiles) for r in runs]
+    rows = [dict(analyse(r, tiles=tiles), periods_done=len(r.strobe)) for r in runs]
     entry = {"parameters": {k: v for k, v in p.items()}, "mu": MU, "beta0": BETA0, "rows": rows,
              "cpu_seconds_total": sum(r["cpu_seconds"] for r in rows),
              "wall_seconds_this_call": time.perf_counter() - t0}
@@ -263,7 +280,9 @@ def figures(out, cache, parts, render_size=900):
         p = parts["large"]
         layer = part_layers(p)[0]
         stem = f"large-{layer.digest()}-p{p['periods']}"
-        run = P.LayerRun.load(cache / f"{stem}.npz")
+        done = cache / f"{stem}-run.npz"
+        run = P.LayerRun.load(done) if done.exists() else _partial_run(layer, cache / stem,
+                                                                     cache / f"{stem}-final.npz", 4)
         row = summary["large"]["rows"][0]
         fig, ax = plt.subplots(1, 3, figsize=(11, 3.4))
         _field_panels(fig, ax, run, row, f"N = {row['n']}, rough")
@@ -287,6 +306,8 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=1, help="dask worker processes (0: run here)")
     ap.add_argument("--cache", default="/tmp/patterns_friction_cache", help="folder of the finished layers")
     ap.add_argument("--out", default="docs/_static/patterns", help="folder of friction_summary.json, figures")
+    ap.add_argument("--partial", action="store_true",
+                    help="large: analyse the periods its checkpoint holds (the run unfinished)")
     ap.add_argument("--render-size", type=int, default=900, help="pixels a side of the large layer's top view")
     a = ap.parse_args(argv)
     out = Path(a.out)
