@@ -54,7 +54,7 @@ __all__ = ["G", "Layer", "LayerRun", "experimental_wavelength", "height_field", 
            "radial_profile", "dominant_wavelength", "Wavelength", "pattern_amplitude",
            "pattern_contrast", "onset", "Onset", "subharmonic", "Subharmonic", "run_layer",
            "run_sweep", "layer_renderer", "DISPERSION", "CONTRAST_THRESHOLD", "pattern_symmetry",
-           "classify_symmetry", "Symmetry", "SYMMETRY_THRESHOLD", "KINDS"]
+           "classify_symmetry", "Symmetry", "SYMMETRY_THRESHOLD", "KINDS", "MIN_WAVELENGTHS"]
 
 #: gravitational acceleration (m/s^2)
 G = 9.81
@@ -372,6 +372,10 @@ def pattern_contrast(frames, lengths_xy, k_max=None):
 #: is at least this (an isotropic ring of S(k), a labyrinth, has all near 0)
 SYMMETRY_THRESHOLD = 0.3
 
+#: the symmetry is read only when the box (or tile) holds at least this many
+#: wavelengths: on fewer box modes the ring of k* has too few directions
+MIN_WAVELENGTHS = 3.0
+
 #: the kinds :func:`pattern_symmetry` tells apart, by the order n of the
 #: angular harmonic of S(k) on the ring of k* that carries them
 KINDS = {2: "stripes", 4: "squares", 6: "hexagons"}
@@ -382,8 +386,8 @@ class Symmetry:
     """The angular order of a pattern: ``harmonics`` {n: m_n} for n = 2, 4, 6,
     m_n = |sum S(theta) exp(i n theta)| / sum S(theta) over the band of k* (1 for
     a pattern with n-fold symmetric peaks, 0 for an isotropic ring), averaged
-    over frames (and tiles); ``kind`` one of :data:`KINDS`' values or
-    "disordered"; ``angles`` (rad) and ``profile`` the frame-averaged S in
+    over frames (and tiles); ``kind`` one of :data:`KINDS`' values,
+    "disordered" or "unresolved"; ``angles`` (rad) and ``profile`` the frame-averaged S in
     ``bins`` angular bins of the band (the figure's curve)."""
 
     harmonics: dict
@@ -436,7 +440,9 @@ def pattern_symmetry(frames, lengths_xy, k_star=None, k_max=None, tiles=1, bins=
     from k* = 4 (2 pi / L) on, up to 0.18 on fewer modes); their
     means over frames classify the pattern (:func:`classify_symmetry`); a
     field whose S(k) peak does not stand out (:func:`pattern_contrast` at most
-    :data:`CONTRAST_THRESHOLD`) is "disordered" whatever its harmonics.
+    :data:`CONTRAST_THRESHOLD`) is "disordered" whatever its harmonics, and
+    one whose box (or tile) holds fewer than :data:`MIN_WAVELENGTHS`
+    wavelengths "unresolved".
     With ``tiles`` > 1 each frame is cut into tiles x tiles windows (a Hann
     taper each), whose harmonics are averaged: domains of one symmetry but
     different orientations then do not wash each other out as they do in the
@@ -478,6 +484,8 @@ def pattern_symmetry(frames, lengths_xy, k_star=None, k_max=None, tiles=1, bins=
     kind = classify_symmetry(harmonics)
     if pattern_contrast(stack, lengths_xy, k_max) <= CONTRAST_THRESHOLD:
         kind = "disordered"
+    elif k_star * max(sub) / (2 * np.pi) < MIN_WAVELENGTHS:
+        kind = "unresolved"
     return Symmetry(harmonics, kind, float(k_star), angles, profile)
 
 

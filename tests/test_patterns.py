@@ -338,6 +338,13 @@ def test_tiles_read_squares_in_domains_of_two_orientations():
     assert tiled.kind == "squares" and tiled.harmonics[4] > 0.8
 
 
+def test_a_box_of_two_wavelengths_is_too_small_to_read_a_symmetry():
+    h = _modes([(2, 0), (0, 2)], L, (N, N))
+    s = P.pattern_symmetry(h, L)
+    assert s.harmonics[4] == pytest.approx(1.0) and s.kind == "unresolved"
+    assert P.pattern_symmetry(_modes([(3, 0), (0, 3)], L, (N, N)), L).kind == "squares"
+
+
 def test_classify_symmetry_takes_the_lowest_order_within_the_tie():
     assert P.classify_symmetry({2: 1.0, 4: 1.0, 6: 1.0}) == "stripes"
     assert P.classify_symmetry({2: 0.4, 4: 0.95, 6: 0.1}) == "squares"
