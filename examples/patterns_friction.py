@@ -35,7 +35,7 @@ import numpy as np
 
 from granular import patterns as P
 
-MU, BETA0 = 0.5, 0.35                      # Bizon et al.'s friction and rotational restitution
+MU, BETA0 = 0.5, 0.35     # the friction quoted for Bizon et al.; 0.35 taken for their rotational restitution
 
 PARTS = {
     # rough and smooth at the same points, square boxes of several wavelengths
@@ -262,7 +262,7 @@ def figures(out, cache, parts, render_size=900):
         for i, (label, pts, o) in enumerate(series):
             pts = sorted(pts, key=lambda r: r["gamma"])
             g = np.array([r["gamma"] for r in pts])
-            lab = label if o is None else f"{label}: $\Gamma_c$ = {o['gamma_c']:.2f}"
+            lab = label if o is None else rf"{label}: $\Gamma_c$ = {o['gamma_c']:.2f}"
             ax.plot(g, [r["order_parameter_d"] for r in pts], "o", color=f"C{i}", label=lab, ms=4)
             if o is not None:
                 gg = np.linspace(min(o["fitted_gammas"]), max(o["fitted_gammas"]), 200)

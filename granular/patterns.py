@@ -123,8 +123,10 @@ class Layer:
     ``friction`` = mu makes the spheres rough (:class:`granular.rough.RoughRule`
     over that normal rule): Walton's Coulomb friction with the tangential
     restitution ``beta0`` of sticking contacts, at pairs and the base, and
-    moments of inertia q m r^2 (``inertia`` = q); Bizon et al. used mu = 0.5,
-    beta0 = 0.35.  None: smooth spheres."""
+    moments of inertia q m r^2 (``inertia`` = q); mu = 0.5 is the value
+    quoted for Bizon et al. (PRL 80, 57 (1998)), beta0 = 0.35 the default
+    taken for their rotational restitution (not checked against the paper).
+    None: smooth spheres."""
 
     depth: float
     side: float
