@@ -84,10 +84,16 @@ def run_digest(name: str) -> str:
     eng = sim._engine
     count, energy = eng.ledger_arrays()
     counters = eng.counters()
+    return arrays_digest(sim.positions, sim.velocities, count[:5], energy[:5], eng.particle_collision_counts(),
+                         np.array([counters[k] for k in sorted(counters)], dtype=np.int64),
+                         np.array([sim.time]))
+
+
+def arrays_digest(*arrays):
+    """sha256 of the arrays' dtypes, shapes and bytes, in order (the digests'
+    one recipe, shared by the other digest tests)."""
     h = hashlib.sha256()
-    for a in (sim.positions, sim.velocities, count[:5], energy[:5], eng.particle_collision_counts(),
-              np.array([counters[k] for k in sorted(counters)], dtype=np.int64),
-              np.array([sim.time])):
+    for a in arrays:
         a = np.ascontiguousarray(a)
         h.update(str((a.dtype.str, a.shape)).encode())
         h.update(a.tobytes())

@@ -14,7 +14,6 @@ loop of other machines) compiled both ways gives the same bits.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import platform
@@ -26,6 +25,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_engine_digests import arrays_digest
 
 import granular
 from granular.scene import Box, RandomInitial, Restitution, Scene, Species
@@ -63,13 +63,8 @@ def run_digest(name: str) -> str:
     sim.run(events=events)
     eng = sim._engine
     counters = eng.counters()
-    h = hashlib.sha256()
-    for a in (sim.positions, sim.velocities, eng.particle_collision_counts(),
-              np.array([counters[k] for k in sorted(counters)], dtype=np.int64), np.array([sim.time])):
-        a = np.ascontiguousarray(a)
-        h.update(str((a.dtype.str, a.shape)).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
+    return arrays_digest(sim.positions, sim.velocities, eng.particle_collision_counts(),
+                         np.array([counters[k] for k in sorted(counters)], dtype=np.int64), np.array([sim.time]))
 
 
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"),

@@ -16,13 +16,12 @@ The digests hold for x86-64 builds with the flags of setup.py
 
 from __future__ import annotations
 
-import hashlib
 import platform
 import warnings
 
 import numpy as np
 import pytest
-from test_engine_digests import PyConstantRule
+from test_engine_digests import PyConstantRule, arrays_digest
 
 import granular
 from granular.rough import ConstantTangential, RoughRule, TangentialLaw, WaltonFriction
@@ -92,15 +91,10 @@ def run_digest(name: str) -> str:
     count, energy = eng.ledger_arrays()
     rotation = eng.rotation_ledger()
     counters = eng.counters()
-    h = hashlib.sha256()
-    for a in (sim.positions, sim.velocities, eng.spin_array(), count[:5], energy[:5], rotation[:5],
-              eng.particle_collision_counts(),
-              np.array([counters[k] for k in sorted(counters)], dtype=np.int64),
-              np.array([sim.time])):
-        a = np.ascontiguousarray(a)
-        h.update(str((a.dtype.str, a.shape)).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
+    return arrays_digest(sim.positions, sim.velocities, eng.spin_array(), count[:5], energy[:5], rotation[:5],
+                         eng.particle_collision_counts(),
+                         np.array([counters[k] for k in sorted(counters)], dtype=np.int64),
+                         np.array([sim.time]))
 
 
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"),
