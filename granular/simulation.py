@@ -273,7 +273,7 @@ def _check_state_arrays(scene: Scene, state, N: int, P: np.ndarray) -> None:
     _state_array(state, "perm", (N,), np.int32, per_particle)
     _state_array(state, "ncoll", (N,), np.int64, per_particle)
     E = _state_array(state, "E", (N,), EV_DTYPE, "the candidate events, one record per particle")
-    boundaries = _build_boundaries(scene)
+    boundaries, _ = _build_boundaries(scene)
     n_bounds = len(boundaries)
     for field, lo, hi, what in (("pj", -1, N, "a partner's index or -1"),
                                 ("pj2", -2, N, "a partner's index, -1 or -2"),
@@ -542,9 +542,10 @@ def _ledger_rows(boundaries) -> int:
     return max(len(KINDS), 1 + max((b.ledger_row for b in boundaries), default=0))
 
 
-def _build_boundaries(scene: Scene) -> list:
+def _build_boundaries(scene: Scene) -> tuple[list, tuple[str, ...]]:
     """The boundaries the loop runs: the container's walls, the base's, then the
-    user's extra boundaries (copied, so a scene can be run many times)."""
+    user's extra boundaries (copied, so a scene can be run many times); and the
+    ledger's kind names (KINDS, then the labels of boundaries with rows of their own)."""
     out = list(scene.container.boundaries(scene.base))
     if scene.base is not None:
         out.append(scene.base.boundary())
@@ -552,14 +553,10 @@ def _build_boundaries(scene: Scene) -> list:
     out.extend(copy.copy(x) for x in scene.boundaries)
     labels = [boundary_label(b, f"boundaries[{i - own}].label" if i >= own else f"{type(b).__name__}.label")
               for i, b in enumerate(out)]
-    for b, row in zip(out, ledger_kinds(labels)[1]):
+    kinds, rows = ledger_kinds(labels)
+    for b, row in zip(out, rows):
         b.ledger_row = row          # (a labelled boundary books in a row of its own)
-    return out
-
-
-def _ledger_kind_names(boundaries) -> tuple[str, ...]:
-    """The ledger's kinds: KINDS, then the labels of boundaries with rows of their own."""
-    return ledger_kinds([boundary_label(b) for b in boundaries])[0]
+    return out, kinds
 
 
 def _inside_takes_time(boundary) -> bool:
@@ -690,9 +687,9 @@ class Simulation:
         g = np.asarray(scene.gravity, dtype=float)
         self._gravity = g
 
-        self.boundaries = _build_boundaries(scene)
+        self.boundaries, kinds = _build_boundaries(scene)
         #: the ledger's kind names (KINDS, then each labelled boundary's label)
-        self.kinds = _ledger_kind_names(self.boundaries)
+        self.kinds = kinds
         bpython = []
         for b in self.boundaries:
             b.kind_name     # (a ValidationError unless its kind is "wall" or "base": the loop indexes by it)
