@@ -204,21 +204,28 @@ def _shim():
 def cmd_window(args) -> None:
     from granular.simulation import Simulation
 
-    cg = _shim()
     _shell(args)
     (eta,), (n,) = args.eta, args.n
     sc, _, _ = _scene(args, n, eta)
-    sim = Simulation(sc)
-    sim.run(collisions_per_particle=args.warm)
+    counted = count_window(Simulation(sc), args.warm, args.cg_warm, args.events, _counts)
+    print(json.dumps({"scene": args.scene, "n": n, "packing_fraction": eta, **counted}), flush=True)
+
+
+def count_window(sim, warm, cg_warm, events, counts) -> dict:
+    """Callgrind's window of a run under ``--instr-atstart=no``: ``warm``
+    collisions per particle uninstrumented, ``cg_warm`` events instrumented
+    (warming the simulated caches), the counts zeroed, then ``events`` events
+    counted and dumped; returns how ``counts(sim)`` (a dict) moved in the window."""
+    cg = _shim()
+    sim.run(collisions_per_particle=warm)
     cg.cg_start()
-    sim.run(events=args.cg_warm)
+    sim.run(events=cg_warm)
     cg.cg_zero()
-    a = _counts(sim)
-    sim.run(events=args.events)
+    a = counts(sim)
+    sim.run(events=events)
     cg.cg_dump()
     cg.cg_stop()
-    print(json.dumps({"scene": args.scene, "n": n, "packing_fraction": eta, **_diff(a, _counts(sim))}),
-          flush=True)
+    return _diff(a, counts(sim))
 
 
 def _totals(path: str) -> dict:

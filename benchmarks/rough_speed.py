@@ -96,26 +96,14 @@ def _counts(sim) -> dict:
     return {k: c[k] for k in ("events", "collisions", *KINDS)}
 
 
-def _diff(a: dict, b: dict) -> dict:
-    return {k: b[k] - a[k] for k in a}
-
-
 def cmd_window(args) -> None:
-    from fluid_race import _shim
+    from fluid_race import count_window
 
     from granular.simulation import Simulation
 
-    cg = _shim()
-    sim = Simulation(scene(args.laws[0], args.seeds[0]))
-    sim.run(collisions_per_particle=args.warm)
-    cg.cg_start()
-    sim.run(events=args.cg_warm)
-    cg.cg_zero()
-    a = _counts(sim)
-    sim.run(events=args.events)
-    cg.cg_dump()
-    cg.cg_stop()
-    print(json.dumps({"law": args.laws[0], **_diff(a, _counts(sim))}), flush=True)
+    counted = count_window(Simulation(scene(args.laws[0], args.seeds[0])), args.warm, args.cg_warm,
+                           args.events, _counts)
+    print(json.dumps({"law": args.laws[0], **counted}), flush=True)
 
 
 def _functions(path: str) -> dict:

@@ -266,7 +266,7 @@ def figures(out, cache, parts, render_size=900):
             ax.plot(g, [r["order_parameter_d"] for r in pts], "o", color=f"C{i}", label=lab, ms=4)
             if o is not None:
                 gg = np.linspace(min(o["fitted_gammas"]), max(o["fitted_gammas"]), 200)
-                ax.plot(gg, np.sqrt(np.maximum(0, o["floor"] + o["slope"] * np.maximum(0, gg - o["gamma_c"]))),
+                ax.plot(gg, P.onset_amplitude(gg, o["gamma_c"], o["slope"], o["floor"]),
                         "-", color=f"C{i}", lw=1)
                 ax.axvspan(o["low"], o["high"], color=f"C{i}", alpha=0.12)
         ax.axvline(2.5, color="k", ls=":", lw=1, label=r"experiment $\Gamma_c \approx 2.5$")

@@ -52,7 +52,7 @@ from .errors import ValidationError
 
 __all__ = ["G", "Layer", "LayerRun", "experimental_wavelength", "height_field", "structure_factor",
            "radial_profile", "dominant_wavelength", "Wavelength", "pattern_amplitude",
-           "pattern_contrast", "onset", "Onset", "subharmonic", "Subharmonic", "run_layer",
+           "pattern_contrast", "onset", "onset_amplitude", "Onset", "subharmonic", "Subharmonic", "run_layer",
            "run_sweep", "layer_renderer", "DISPERSION", "CONTRAST_THRESHOLD", "pattern_symmetry",
            "classify_symmetry", "Symmetry", "SYMMETRY_THRESHOLD", "KINDS", "MIN_WAVELENGTHS"]
 
@@ -533,6 +533,13 @@ def onset(gammas, amplitudes, f_crit=4.0, grid=2001):
     within = trials[ssr <= limit]
     b, a = fits[j]
     return Onset(float(trials[j]), float(within.min()), float(within.max()), float(a), float(b))
+
+
+def onset_amplitude(gammas, gamma_c, slope, floor):
+    """The amplitude (the units of :func:`onset`'s input) of the onset fit at
+    ``gammas``: sqrt(max(0, floor + slope max(0, Gamma - gamma_c)))."""
+    g = np.asarray(gammas, dtype=float)
+    return np.sqrt(np.maximum(0.0, floor + slope * np.maximum(0.0, g - gamma_c)))
 
 
 @attrs.frozen

@@ -118,6 +118,12 @@ def test_onset_fit_recovers_a_supercritical_bifurcation(gc, slope, floor):
     assert fit.gamma_c == pytest.approx(gc, abs=2e-3)
 
 
+def test_onset_amplitude_is_the_fitted_law():
+    # below onset the floor, above it floor + slope (Gamma - Gamma_c), never negative
+    assert P.onset_amplitude([2.0, 3.0], 2.5, 4.0, 1.0) == pytest.approx([1.0, np.sqrt(3.0)])
+    assert P.onset_amplitude([2.0], 2.5, 4.0, -1.0) == pytest.approx([0.0])
+
+
 def test_dispersion_relation_is_the_experiments():
     assert P.experimental_wavelength(1.0) == pytest.approx(2.1)
     assert P.experimental_wavelength(0.4) == pytest.approx(1.0 + 1.1 * 0.4 ** -1.32)
